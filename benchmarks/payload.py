@@ -13,9 +13,9 @@ from __future__ import annotations
 
 import math
 import statistics
-import time
 from collections import defaultdict
 from dataclasses import asdict, dataclass
+from functools import partial
 from pathlib import Path
 
 import matplotlib
@@ -40,7 +40,7 @@ from fcooper.datasets import DataSpec, scene_set
 from fcooper.evaluate import EvalFrame, overall_ap
 from fcooper.fusion import late_boxes, raw_points, sff, vff
 from fcooper.geometry import pose_to_matrix, relative_transform
-from fcooper.machine import machine_info, write_results
+from fcooper.machine import machine_info, median_ms, write_results
 from fcooper.model import Detections, Detector
 from fcooper.model.weights import load_detector
 from fcooper.reducers import foreground_mask, select_cells, select_voxels
@@ -55,6 +55,7 @@ TOL = 0.1
 # DSRC: 6 Mbit/s channel ~ 4.9 Mbit/s goodput (the paper's figure); 27 Mbit/s scaled alike.
 GOODPUT_MBIT = {"6 Mbit/s": 4.9, "27 Mbit/s": 22.0}
 DATA = Path("runs/data")
+CODEC_REPEATS = 5  # encode / decode timings: median of this many warm runs per frame
 OUT = Path(__file__).parent / "results" / "payload"
 # -------------------------------------------------------------------------------------------
 
@@ -217,16 +218,15 @@ def _run_sample(
             wire_frame = WireFrame(
                 frame.vehicle_id, 0, frame.t, tuple(frame.pose), model_id, payload
             )
-            t0 = time.perf_counter()
             body = encode(wire_frame, compression="zstd", dtype=v.dtype)
-            t1 = time.perf_counter()
             decoded = decode(body, "zstd")
-            t2 = time.perf_counter()
             st = stats[(v.name, sample.lidar)]
             st["wire"].append(len(body))
             st["memory"].append(_memory_bytes(payload))
-            st["encode_s"].append(t1 - t0)
-            st["decode_s"].append(t2 - t1)
+            # Warm medians per frame: one cold call on a shared 2-core box is mostly noise.
+            enc = partial(encode, wire_frame, compression="zstd", dtype=v.dtype)
+            st["encode_s"].append(median_ms(enc, CODEC_REPEATS) / 1e3)
+            st["decode_s"].append(median_ms(partial(decode, body, "zstd"), CODEC_REPEATS) / 1e3)
             T = relative_transform(T_world_r, pose_to_matrix(np.asarray(decoded.pose)))
             received.append((decoded.payload, T))
         if v.kind == "voxel":

@@ -44,6 +44,8 @@ DRIFT = (
     (0.0, 2.0),
     (0.1, 0.5),
 )  # (metres, degrees)
+WIDE_TOL = 0.25  # VFF boundary tolerance (m) tried against drift, beside the default
+WIDE_TOL_ROWS = ((0.0, 0.0), (0.1, 0.0), (0.0, 0.5), (0.1, 0.5))
 SKEW_HZ = 20.0
 SKEW_STEPS = (0, 1, 2, 4)  # x 50 ms
 DATA = Path("runs/data")
@@ -83,12 +85,20 @@ def main() -> None:
     loaded = load_detector(WEIGHTS)
     grid = loaded.detector.config.grid
     results: dict[str, dict[str, dict[str, float]]] = {}
+    wide: dict[str, dict[str, float]] = {}  # VFF with WIDE_TOL, by drift setting
+    coop = CooperativeDetector(loaded.detector)
+    wide_coop = CooperativeDetector(loaded.detector, FusionSettings(tol=WIDE_TOL))
+    single: dict[str, float] = {}
     for metres, degrees in DRIFT:
         spec = DataSpec(DATA, SCENES, FRAMES, pose_noise_m=metres, pose_noise_deg=degrees)
         samples = list(scene_set("test", spec, grid, MIN_POINTS, GroundTruth.COOPERATIVE))
-        coop = CooperativeDetector(loaded.detector)
-        results[f"drift {metres:g} m {degrees:g} deg"] = {m: _ap(coop, samples, m) for m in MODES}
-        print(metres, degrees, results[f"drift {metres:g} m {degrees:g} deg"], flush=True)
+        key = f"drift {metres:g} m {degrees:g} deg"
+        results[key] = {m: _ap(coop, samples, m) for m in MODES}
+        if (metres, degrees) == (0.0, 0.0):
+            single = _ap(coop, samples, "none")  # the floor fusion must stay above
+        if (metres, degrees) in WIDE_TOL_ROWS:
+            wide[key] = _ap(wide_coop, samples, "vff")
+        print(metres, degrees, results[key], flush=True)
     skew_spec = DataSpec(DATA, SCENES, FRAMES + max(SKEW_STEPS), rate_hz=SKEW_HZ)
     lenient = CooperativeDetector(loaded.detector, FusionSettings(max_skew=1.0))
     for steps in SKEW_STEPS:
@@ -118,7 +128,37 @@ def main() -> None:
                     ap = by_mode[m].get(f"{li}/{r}", math.nan)
                     cells.append("-" if math.isnan(ap) else f"{100 * ap:.1f}")
         lines.append(f"| {setting} | " + " | ".join(cells) + " |")
-    write_results(OUT, {"machine": info, "weights_sha256": loaded.sha256, "ap": results}, lines)
+    pct = "{:.1f}".format
+    lines += [
+        "",
+        "The single vehicle on the same (drift-free) samples, all ranges: VLP-16 "
+        f"{pct(100 * single.get('vlp16/all', math.nan))}, HDL-64E "
+        f"{pct(100 * single.get('hdl64/all', math.nan))} (drift does not touch it).",
+        "",
+        f"VFF with the default boundary tolerance ({FusionSettings().tol:g} m) and a wider one "
+        f"({WIDE_TOL:g} m), all ranges:",
+        "",
+        "| setting | VLP-16 default | VLP-16 wide | HDL-64E default | HDL-64E wide |",
+        "|---|---:|---:|---:|---:|",
+    ]
+    for key, wide_ap in wide.items():
+        cells = [
+            pct(100 * by.get(f"{li}/all", math.nan))
+            for li in ("vlp16", "hdl64")
+            for by in (results[key]["vff"], wide_ap)
+        ]
+        lines.append(f"| {key} | " + " | ".join(cells) + " |")
+    write_results(
+        OUT,
+        {
+            "machine": info,
+            "weights_sha256": loaded.sha256,
+            "ap": results,
+            "single_vehicle": single,
+            "vff_wide_tol": {"tol_m": WIDE_TOL, "ap": wide},
+        },
+        lines,
+    )
 
     fig, axes = plt.subplots(1, 2, figsize=(10, 4), dpi=120)
     drift_keys = [k for k in results if k.startswith("drift") and k.endswith(" 0 deg")]

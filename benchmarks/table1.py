@@ -17,9 +17,12 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
+from fcooper.datasets import DataSpec, scene_set
 from fcooper.evaluate import frame_ap
 from fcooper.machine import write_results
+from fcooper.model import get_preset
 from fcooper.report import run_evaluation
+from fcooper.samples import GroundTruth, receiver_truth
 
 # --- configuration -------------------------------------------------------------------------
 WEIGHTS = Path("fcooper/weights/lite.pt")
@@ -44,6 +47,21 @@ def _fmt(x: float) -> str:
     return "-" if math.isnan(x) else f"{100 * x:.1f}"
 
 
+def _visibility(min_points: int) -> dict[tuple[str, str], tuple[int, float]]:
+    """Per (scenario, sensor) and overall: cooperative ground-truth cars summed over receiver
+    samples, and the share of them the receiver sees itself (>= min_points own hits)."""
+    spec = DataSpec(DATA, SCENES, FRAMES)
+    grid = get_preset("lite").grid
+    counts: dict[tuple[str, str], list[int]] = {}
+    for s in scene_set(SPLIT, spec, grid, min_points, GroundTruth.COOPERATIVE):
+        own, _ = receiver_truth(s.receiver, s.labels, grid, min_points, GroundTruth.OWN)
+        for key in ((s.scenario, s.lidar), ("all", s.lidar)):
+            c = counts.setdefault(key, [0, 0])
+            c[0] += len(s.gt_boxes)
+            c[1] += len(own)
+    return {k: (coop, own / max(coop, 1)) for k, (coop, own) in counts.items()}
+
+
 def main() -> None:
     report = run_evaluation(
         weights=WEIGHTS,
@@ -62,6 +80,7 @@ def main() -> None:
     }
     groups = sorted({(k[1], k[2]) for k in index}, key=lambda g: (g[0] == "all", g))
     meta = report.meta
+    seen = _visibility(meta["min_points"])
     lines = [
         "# Table 1 on the simulated test split",
         "",
@@ -70,8 +89,13 @@ def main() -> None:
         f"samples per mode; weights `{WEIGHTS}` (sha256 `{meta['sha256'][:16]}`). "
         f"Machine: {meta['machine']['cpu']}, {meta['machine']['cores']} cores.",
         "",
-        "| scenario | sensor | " + " | ".join(f"{m} near | {m} far" for m in MODES) + " |",
-        "|---|---|" + "---:|" * (2 * len(MODES)),
+        "The last two columns say how much the scenes hide: cooperative ground-truth cars over all "
+        "receiver samples, and the share of them the receiver sees itself.",
+        "",
+        "| scenario | sensor | "
+        + " | ".join(f"{m} near | {m} far" for m in MODES)
+        + " | GT cars | seen by receiver |",
+        "|---|---|" + "---:|" * (2 * len(MODES) + 2),
     ]
     for scenario, lidar in groups:
         cells = []
@@ -79,6 +103,8 @@ def main() -> None:
             for rng in ("near", "far"):
                 row = index.get((m, scenario, lidar, rng))
                 cells.append(_fmt(row.ap) if row else "-")
+        cars, share = seen.get((scenario, lidar), (0, math.nan))
+        cells += [str(cars), f"{share:.0%}"]
         lines.append(f"| {scenario} | {lidar} | " + " | ".join(cells) + " |")
     lines += [
         "",
@@ -118,6 +144,9 @@ def main() -> None:
         "meta": meta,
         "ap": {f"{k[0]}/{k[1]}/{k[2]}/{k[3]}": v.ap for k, v in index.items()},
         "per_frame_gain": gains,
+        "visibility": {
+            f"{k[0]}/{k[1]}": {"gt_cars": c, "seen_by_receiver": v} for k, (c, v) in seen.items()
+        },
     }
     write_results(OUT, payload, lines)
 

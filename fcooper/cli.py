@@ -181,6 +181,15 @@ def train(
     init_weights: Annotated[
         Path | None, typer.Option(help="Start from these weights (fine-tuning).")
     ] = None,
+    pose_noise_m: Annotated[
+        float, typer.Option(help="Fused samples: largest GPS error sigma added to poses (m).")
+    ] = 0.0,
+    pose_noise_deg: Annotated[
+        float, typer.Option(help="Fused samples: largest IMU error sigma per angle (degrees).")
+    ] = 0.0,
+    data_root: Annotated[
+        Path | None, typer.Option(help="Cache of simulated scenes (default OUT/data).")
+    ] = None,
     threads: Annotated[
         int | None, typer.Option(help="torch CPU threads (default: all cores).")
     ] = None,
@@ -210,6 +219,9 @@ def train(
         command=_command_line(),
         fusion_modes=tuple(m.strip() for m in fusion.split(",")),
         init_weights=init_weights,
+        pose_noise_m=pose_noise_m,
+        pose_noise_deg=pose_noise_deg,
+        data_root=data_root,
     )
     with _progress() as progress:
         data_task = progress.add_task("simulate train scenes", total=None)

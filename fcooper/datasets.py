@@ -1,8 +1,10 @@
 """Sets of receiver samples drawn from simulated (or recorded) frame directories.
 
-A :class:`DataSpec` names which scenes a split holds: for every (scenario, sensor) pair, the
-first ``scenes`` seeds of that split's range (:func:`fcooper.sim.split_seeds`), each pair taking
-its own consecutive block of seeds. :func:`scene_set` simulates missing scenes into
+A :class:`DataSpec` names which scenes a split holds: for every (scenario, sensor) pair, its
+first ``scenes`` seeds in the split's range (:func:`fcooper.sim.split_seeds`). The range is dealt
+out round-robin over *all* known pairs (``SCENARIOS x LIDARS``), so scene ``j`` of a pair always
+has the same seed, whatever ``scenes`` is and whichever pairs a run selects. :func:`scene_set`
+simulates missing scenes into
 ``root/<split>/<scenario>-<lidar>-s<seed>-v<vehicles>-f<frames>[-noise...][-<rate>hz]``
 (written under a temporary name and renamed when complete, so an interrupted run never leaves
 a half scene behind) and indexes every (capture, receiver) pair. Samples are read from disk on
@@ -17,9 +19,10 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from fcooper.errors import ConfigError
 from fcooper.frames import FrameSource, open_frames
 from fcooper.samples import GroundTruth, Sample, make_samples
-from fcooper.sim import SimConfig, simulate, split_seeds
+from fcooper.sim import LIDARS, SCENARIOS, SimConfig, simulate, split_seeds
 from fcooper.voxel import VoxelGrid
 
 __all__ = ["DataSpec", "SceneSet", "scene_set"]
@@ -55,12 +58,19 @@ class DataSpec:
     def configs(self, split: str) -> list[SimConfig]:
         """The simulator configurations of ``split``, in a fixed order."""
         seeds = split_seeds(split)
+        pairs = [(s, li) for s in SCENARIOS for li in LIDARS]
+        if self.scenes * len(pairs) > len(seeds):
+            raise ConfigError(
+                f"{split} split holds {len(seeds) // len(pairs)} scenes per scenario and sensor, "
+                f"asked for {self.scenes}"
+            )
         out = []
-        for k, (scenario, lidar) in enumerate(
-            (s, li) for s in self.scenarios for li in self.lidars
-        ):
+        for scenario, lidar in ((s, li) for s in self.scenarios for li in self.lidars):
+            if (scenario, lidar) not in pairs:
+                raise ConfigError(f"unknown scenario or sensor: {scenario!r}, {lidar!r}")
+            k = pairs.index((scenario, lidar))
             for j in range(self.scenes):
-                seed = seeds[k * self.scenes + j]
+                seed = seeds[j * len(pairs) + k]
                 out.append(
                     SimConfig(
                         scenario=scenario,

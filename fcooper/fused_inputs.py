@@ -6,6 +6,11 @@ for ``none``; cooperative truth over the chosen neighbours otherwise). Augmentat
 rotation about z of the receiver frame (plus a mirror and scale for the point-level modes, whose
 features are all computed after the augmentation); for ``vff``/``sff`` the neighbours'
 features are computed in their own frames and the rotation goes into their ``T_r_s``.
+
+Pose-noise augmentation perturbs every vehicle's *believed* pose the way GPS/IMU drift does in
+the simulator (N(0, sigma) per axis and per angle, sigma drawn uniformly up to the configured
+maximum for each sample), so the links the fusion uses are slightly wrong while the targets stay
+in the receiver's true frame: the model learns to tolerate misaligned neighbours.
 """
 
 from __future__ import annotations
@@ -62,8 +67,10 @@ def make_train_input(
     rng: np.random.Generator,
     generator: torch.Generator,
     min_points: int,
+    pose_noise: tuple[float, float] = (0.0, 0.0),
 ) -> TrainInput:
-    """The augmented spatial map and targets of ``sample`` under ``mode``."""
+    """The augmented spatial map and targets of ``sample`` under ``mode``; ``pose_noise`` is the
+    largest (metres, degrees) sigma of the believed-pose perturbation (fused modes only)."""
     point_level = mode in ("none", "raw")
     yaw = rng.uniform(-math.pi / 4, math.pi / 4)
     scale = float(rng.uniform(0.95, 1.05)) if point_level else 1.0
@@ -83,8 +90,12 @@ def make_train_input(
         rule,
         tuple(f.vehicle_id for f in peers),
     )
-    T_world_r = pose_to_matrix(receiver.pose)
-    links = [relative_transform(T_world_r, pose_to_matrix(f.pose)) for f in peers]
+    poses = [np.asarray(f.pose, dtype=np.float64) for f in [receiver, *peers]]
+    if peers and (pose_noise[0] > 0 or pose_noise[1] > 0):
+        sigma = np.repeat([pose_noise[0], math.radians(pose_noise[1])], 3) * rng.uniform()
+        poses = [p + rng.normal(0.0, 1.0, 6) * sigma for p in poses]
+    T_world_r = pose_to_matrix(poses[0])
+    links = [relative_transform(T_world_r, pose_to_matrix(p)) for p in poses[1:]]
     grid = detector.config.grid
     if point_level:
         cloud = raw_points(

@@ -68,6 +68,10 @@ class TrainConfig:
     # Fused training (paper's "same model"): each sample draws one of these modes.
     fusion_modes: tuple[str, ...] = ("none",)
     init_weights: Path | None = None  # start from these weights (fine-tuning)
+    # Largest sigma of the believed-pose perturbation of fused samples (GPS m, IMU degrees).
+    pose_noise_m: float = 0.0
+    pose_noise_deg: float = 0.0
+    data_root: Path | None = None  # where simulated scenes are cached (default OUT/data)
     command: str = ""  # the command line, recorded in the manifest
 
     def __post_init__(self) -> None:
@@ -78,6 +82,8 @@ class TrainConfig:
         unknown = set(self.fusion_modes) - set(TRAIN_MODES)
         if not self.fusion_modes or unknown:
             raise ConfigError(f"fusion modes must be among {', '.join(TRAIN_MODES)}, got {unknown}")
+        if self.pose_noise_m < 0 or self.pose_noise_deg < 0:
+            raise ConfigError("pose noise sigmas must be >= 0")
 
 
 @dataclass(frozen=True)
@@ -161,10 +167,17 @@ def train(
     out.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(config.seed)
     detector = Detector(get_preset(config.preset))
-    init_hash = None
+    init_record: dict[str, Any] | None = None
     if config.init_weights is not None:
         loaded = load_detector(config.init_weights)
-        init_hash, start_from = loaded.sha256, loaded.detector
+        start_from = loaded.detector
+        init_record = {
+            "file": str(config.init_weights),
+            "sha256": loaded.sha256,
+            # The recipe of the weights this run starts from, so the chain is reproducible.
+            **{k: loaded.manifest.get(k) for k in ("command", "train_seeds", "metrics")},
+            "train_seconds": loaded.manifest.get("train_seconds"),
+        }
         if start_from.config.name != config.preset:
             raise ConfigError(
                 f"{config.init_weights}: preset {start_from.config.name!r}, not {config.preset!r}"
@@ -172,7 +185,12 @@ def train(
         detector.load_state_dict(start_from.state_dict())
     grid = detector.config.grid
     spec = DataSpec(
-        out / "data", config.scenes, config.frames, config.vehicles, config.scenarios, config.lidars
+        config.data_root or out / "data",
+        config.scenes,
+        config.frames,
+        config.vehicles,
+        config.scenarios,
+        config.lidars,
     )
     val_spec = replace(spec, scenes=config.val_scenes)
     train_set = scene_set(
@@ -204,6 +222,7 @@ def train(
         step = int(state["step"])
         log.info("resumed from %s at step %d", ckpt, step)
     logger = _Logger(out)
+    pose_noise = (config.pose_noise_m, config.pose_noise_deg)
     start = time.perf_counter()
     per_epoch = max(len(train_set) // config.batch_size, 1)
     best_ap = float("nan")
@@ -217,7 +236,9 @@ def train(
             maps, targets = [], []
             for i in batch:
                 mode = config.fusion_modes[int(rng.integers(len(config.fusion_modes)))]
-                item = make_train_input(detector, train_set[i], mode, rng, gen, config.min_points)
+                item = make_train_input(
+                    detector, train_set[i], mode, rng, gen, config.min_points, pose_noise
+                )
                 maps.append(item.spatial)
                 targets.append(_targets(detector, item.gt, item.ignore))
             scores, deltas = detector.rpn_outputs(torch.stack(maps))
@@ -257,14 +278,12 @@ def train(
         "train": {
             k: (str(v) if isinstance(v, Path) else v)
             for k, v in asdict(config).items()
-            if k not in ("out", "weights_out", "data", "command", "init_weights")
+            if k not in ("out", "weights_out", "data", "command", "init_weights", "data_root")
         },
         "train_seeds": train_set.describe(),
         "val_seeds": val_set.describe(),
         "metrics": {"val_ap_bev_0.7_own": best_ap},
-        "init_weights": None
-        if config.init_weights is None
-        else {"file": str(config.init_weights), "sha256": init_hash},
+        "init_weights": init_record,
         "train_seconds": round(time.perf_counter() - start, 1),
         "torch": torch.__version__,
     }

@@ -14,10 +14,15 @@ from dataclasses import dataclass
 
 import torch
 
-__all__ = ["POINT_FEATURES", "VoxelGrid", "VoxelSet", "voxelize"]
+__all__ = ["POINT_FEATURES", "VoxelGrid", "VoxelSet", "point_features", "voxelize"]
 
-# Per-point input of the VFE: x, y, z, r, and the offsets to the voxel's point mean.
+# Per-point input of the VFE: x, y, z, r, and the offsets to the voxel's point mean (VoxelNet).
 POINT_FEATURES = 7
+
+
+def point_features(centre_offsets: bool) -> int:
+    """Width of the per-point VFE input: 7 (VoxelNet), 10 with the offsets to the voxel centre."""
+    return POINT_FEATURES + 3 * centre_offsets
 
 
 @dataclass(frozen=True)
@@ -70,7 +75,8 @@ class VoxelSet:
 
     coords:     (V, 3) int64 ix, iy, iz in the grid.
     keys:       (V,) int64 linear keys, strictly increasing.
-    points:     (V, T, 7) float32 x, y, z, r, x - mx, y - my, z - mz (metres, LiDAR frame),
+    points:     (V, T, F) float32 x, y, z, r, x - mx, y - my, z - mz (metres, LiDAR frame),
+                then, if asked for, x - cx, y - cy, z - cz to the voxel centre (F = 7 or 10);
                 zero-padded beyond ``num_points``.
     num_points: (V,) int64 points kept per voxel, 1..T.
     """
@@ -89,13 +95,16 @@ def voxelize(
     grid: VoxelGrid,
     max_points: int,
     generator: torch.Generator | None = None,
+    centre_offsets: bool = False,
 ) -> VoxelSet:
     """Group ``points (N, 4)`` x, y, z, r (LiDAR frame, metres) into the voxels of ``grid``.
 
     Points outside the grid are dropped. A voxel with more than ``max_points`` (T) points keeps
     a random T of them (VoxelNet's random sampling, seeded by ``generator``; without one the
-    first T in input order are kept, which is deterministic). Returns tensors on the input's
-    device.
+    first T in input order are kept, which is deterministic). ``centre_offsets`` appends each
+    point's offset to its voxel's centre (PointPillars' addition): without it a translation-
+    invariant network cannot tell where inside a voxel the points lie, which bounds box
+    localisation by the voxel size. Returns tensors on the input's device.
     """
     if points.ndim != 2 or points.shape[1] < 4:
         raise ValueError(f"points must be (N, 4) x, y, z, r; got {tuple(points.shape)}")
@@ -130,8 +139,10 @@ def voxelize(
     mean = buf[:, :, :3].sum(dim=1) / num_points[:, None].float()  # (V, 3) over kept points
     mask = (torch.arange(max_points, device=device)[None, :] < num_points[:, None])[..., None]
     offsets = (buf[:, :, :3] - mean[:, None, :]) * mask
-    features = torch.cat([buf, offsets], dim=2)  # (V, T, 7)
-
+    parts = [buf, offsets]  # (V, T, 4), (V, T, 3)
+    coords = grid.coords(unique_keys)
+    if centre_offsets:
+        parts.append((buf[:, :, :3] - grid.centres(coords)[:, None, :]) * mask)
     return VoxelSet(
-        coords=grid.coords(unique_keys), keys=unique_keys, points=features, num_points=num_points
+        coords=coords, keys=unique_keys, points=torch.cat(parts, dim=2), num_points=num_points
     )

@@ -46,10 +46,11 @@ class DetectorConfig:
 
     The stages and their outputs (``B`` = batch):
 
-    - VFE: ``(V, T, 7)`` augmented points -> voxel features ``(V, C)``, ``C = vfe[-1]``;
+    - VFE: ``(V, T, F)`` augmented points (F = 7, or 10 with ``centre_offsets``) -> voxel
+      features ``(V, C)``, ``C = vfe[-1]``;
     - middle: dense ``(B, C, nz, ny, nx)`` -> Conv3d layers ``middle`` -> reshape to
       ``(B, C' * nz', ny, nx)`` (the paper's 64 x 2 -> 128) -> optional Conv2d layers
-      ``bev_middle`` -> spatial map ``(B, S, ny, nx)``;
+      ``bev_middle`` -> spatial map ``(B, S, ny, nx)``, 0 in empty columns if ``sparse_spatial``;
     - RPN: ``(B, S, ny, nx)`` -> score ``(B, A, ny/2, nx/2)`` and boxes ``(B, 7A, ny/2, nx/2)``.
     """
 
@@ -62,6 +63,13 @@ class DetectorConfig:
     rpn_blocks: tuple[tuple[int, int], ...]  # per block: (channels, convs after the strided one)
     rpn_up: int  # channels of each upsampled block before concatenation
     bev_kernel: int = 3  # kernel of the bev_middle Conv2d layers
+    # Append each point's offset to its voxel centre to the VFE input (PointPillars); the
+    # paper's VoxelNet input has only the offsets to the voxel mean.
+    centre_offsets: bool = False
+    # Zero the spatial map wherever the BEV column holds no voxel, so that the map is as sparse
+    # as the cloud (BatchNorm's shift would otherwise give empty cells a constant non-zero
+    # vector) and "missing = 0" holds for SFF (DESIGN.md §6).
+    sparse_spatial: bool = True
     anchors: AnchorConfig = field(default_factory=AnchorConfig)
     # Paper eq. 3: alpha weighs the negatives' BCE, beta the positives'.
     alpha: float = 1.0

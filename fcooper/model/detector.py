@@ -23,7 +23,7 @@ from fcooper.model.middle import MiddleLayers, scatter_voxels
 from fcooper.model.nms import rotated_nms
 from fcooper.model.rpn import RPN
 from fcooper.model.vfe import VoxelFeatureEncoder
-from fcooper.voxel import VoxelSet, voxelize
+from fcooper.voxel import VoxelSet, point_features, voxelize
 
 __all__ = ["Detections", "Detector", "VoxelFeatures"]
 
@@ -62,7 +62,7 @@ class Detector(nn.Module):
     def __init__(self, config: DetectorConfig) -> None:
         super().__init__()
         self.config = config
-        self.vfe = VoxelFeatureEncoder(config.vfe)
+        self.vfe = VoxelFeatureEncoder(config.vfe, point_features(config.centre_offsets))
         self.middle = MiddleLayers(config)
         self.rpn = RPN(config)
         self.anchors: torch.Tensor
@@ -74,7 +74,10 @@ class Detector(nn.Module):
 
     def voxelize(self, points: torch.Tensor, generator: torch.Generator | None = None) -> VoxelSet:
         """points: (N, 4) x, y, z, r, LiDAR frame -> the non-empty voxels of the grid."""
-        return voxelize(points.to(self.device), self.config.grid, self.config.max_points, generator)
+        cfg = self.config
+        return voxelize(
+            points.to(self.device), cfg.grid, cfg.max_points, generator, cfg.centre_offsets
+        )
 
     def voxel_features(self, voxels: VoxelSet) -> VoxelFeatures:
         """VFE-1, VFE-2, FCN: one C-vector per non-empty voxel."""
@@ -84,11 +87,18 @@ class Detector(nn.Module):
         return VoxelFeatures(voxels.coords, voxels.keys, self.vfe(voxels.points, voxels.num_points))
 
     def spatial_features(self, tables: Sequence[VoxelFeatures]) -> torch.Tensor:
-        """Middle layers over a batch of voxel tables -> spatial maps ``(B, S, ny, nx)``."""
-        dense = scatter_voxels(
-            [t.features for t in tables], [t.coords for t in tables], self.config.grid.grid_size
-        )
-        return self.middle(dense)
+        """Middle layers over a batch of voxel tables -> spatial maps ``(B, S, ny, nx)``; with
+        ``sparse_spatial`` the cells of BEV columns without a voxel are exactly 0."""
+        grid_size = self.config.grid.grid_size
+        dense = scatter_voxels([t.features for t in tables], [t.coords for t in tables], grid_size)
+        spatial = self.middle(dense)
+        if not self.config.sparse_spatial:
+            return spatial
+        nx, ny, _ = grid_size
+        occupied = spatial.new_zeros((len(tables), ny * nx))
+        for b, t in enumerate(tables):
+            occupied[b, t.coords[:, 1] * nx + t.coords[:, 0]] = 1.0
+        return spatial * occupied.view(len(tables), 1, ny, nx)
 
     def rpn_outputs(self, spatial: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Spatial maps ``(B, S, H, W)`` -> score logits ``(B, K)`` and residuals ``(B, K, 7)``,

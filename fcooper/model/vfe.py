@@ -4,7 +4,7 @@ Each VFE layer maps every point of a voxel through Linear + BatchNorm + ReLU, ma
 voxel's points and concatenates that aggregate back onto every point. A final FCN and a max over
 the points give one C-vector per voxel — the features VFF ships.
 
-Only real points are computed: the padded ``(V, T, 7)`` input is flattened to its ``P`` valid
+Only real points are computed: the padded ``(V, T, F)`` input is flattened to its ``P`` valid
 points with their voxel index, and the per-voxel max is a scatter-reduce. Padding therefore
 never biases BatchNorm statistics, and nothing is spent on it.
 """
@@ -13,8 +13,6 @@ from __future__ import annotations
 
 import torch
 from torch import nn
-
-from fcooper.voxel import POINT_FEATURES
 
 __all__ = ["VoxelFeatureEncoder"]
 
@@ -53,13 +51,13 @@ class _VFELayer(nn.Module):
 
 
 class VoxelFeatureEncoder(nn.Module):
-    """The stacked VFE + FCN: ``(V, T, 7)`` augmented points -> ``(V, C)`` voxel features."""
+    """The stacked VFE + FCN: ``(V, T, F)`` augmented points -> ``(V, C)`` voxel features."""
 
-    def __init__(self, channels: tuple[int, ...]) -> None:
+    def __init__(self, channels: tuple[int, ...], in_features: int) -> None:
         super().__init__()
         *vfe, fcn = channels
         layers = []
-        cin = POINT_FEATURES
+        cin = in_features
         for cout in vfe:
             layers.append(_VFELayer(cin, cout))
             cin = cout
@@ -67,11 +65,11 @@ class VoxelFeatureEncoder(nn.Module):
         self.fcn = _PointwiseLayer(cin, fcn)
 
     def forward(self, points: torch.Tensor, num_points: torch.Tensor) -> torch.Tensor:
-        """points: (V, T, 7) float32, num_points: (V,) in 1..T -> features (V, C), all >= 0."""
+        """points: (V, T, F) float32, num_points: (V,) in 1..T -> features (V, C), all >= 0."""
         num_voxels, T = points.shape[:2]
         mask = torch.arange(T, device=points.device)[None, :] < num_points[:, None]  # (V, T)
         voxel = torch.arange(num_voxels, device=points.device)[:, None].expand(-1, T)[mask]  # (P,)
-        x = points[mask]  # (P, 7)
+        x = points[mask]  # (P, F)
         for layer in self.vfe:
             x = layer(x, voxel, num_voxels)
         return _voxel_max(self.fcn(x), voxel, num_voxels)

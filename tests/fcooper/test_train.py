@@ -62,9 +62,17 @@ def test_train_resume_and_evaluate(tmp_path: Path) -> None:
         fusion_modes=("none", "vff", "sff", "raw"),
         init_weights=result.weights,
         val_every=8,
+        pose_noise_m=0.2,
+        pose_noise_deg=1.0,
+        data_root=config.out / "data",  # reuses the scenes simulated above
     )
     fused_result = train(fused)
-    assert fused_result.manifest["init_weights"]["sha256"] == result.manifest["sha256"]
+    start = fused_result.manifest["init_weights"]
+    assert start["sha256"] == result.manifest["sha256"] and start["command"] == "pytest"
+    assert not (fused.out / "data").exists()
+    assert fused_result.manifest["train"]["pose_noise_m"] == 0.2
+    with pytest.raises(ConfigError, match="pose noise"):
+        replace(config, pose_noise_deg=-1.0)
     with pytest.raises(ConfigError, match="fusion modes"):
         replace(config, fusion_modes=("late",))
 

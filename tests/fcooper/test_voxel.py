@@ -68,3 +68,15 @@ def test_empty_and_bad_input() -> None:
         voxelize(torch.zeros((5, 3)), GRID, 3)
     with pytest.raises(ValueError, match="empty or inverted"):
         VoxelGrid((0, 0, 0), (0, 1, 1), (1, 1, 1))
+
+
+def test_centre_offsets_locate_points_inside_their_voxel() -> None:
+    pts = torch.tensor([[0.2, -1.8, -0.9, 0.1], [0.6, -1.4, -0.5, 0.3], [3.9, 1.1, 0.5, 0.9]])
+    plain = voxelize(pts, GRID, max_points=4)
+    v = voxelize(pts, GRID, max_points=4, centre_offsets=True)
+    assert v.points.shape == (2, 4, 10)
+    torch.testing.assert_close(v.points[..., :7], plain.points)  # VoxelNet part unchanged
+    centres = torch.tensor([[0.5, -1.5, -0.5], [3.5, 1.5, 0.5]])
+    torch.testing.assert_close(v.points[0, :2, 7:], pts[:2, :3] - centres[0])
+    torch.testing.assert_close(v.points[1, 0, 7:], torch.tensor([0.4, -0.4, 0.0]))
+    assert torch.all(v.points[0, 2:] == 0) and torch.all(v.points[1, 1:] == 0)  # padding

@@ -69,3 +69,30 @@ def test_few_steps_of_training_reduce_the_loss() -> None:
         opt.step()
         losses.append(loss.total.item())
     assert losses[-1] < 0.5 * losses[0]
+
+
+def test_spatial_map_is_zero_exactly_where_no_voxel_is() -> None:
+    det = Detector(get_preset("tiny")).train()  # BatchNorm shifts make empty cells non-zero
+    cloud = _cloud(500, 3, 8.0)
+    with torch.no_grad():
+        table = det.voxel_features(det.voxelize(cloud))
+        (spatial,) = det.spatial_features([table])
+        dense = Detector(replace(get_preset("tiny"), sparse_spatial=False)).train()
+        dense.load_state_dict(det.state_dict())
+        (unmasked,) = dense.spatial_features([table])
+    nx, _, _ = det.config.grid.grid_size
+    occupied = torch.zeros(spatial.shape[1:], dtype=torch.bool)
+    occupied.view(-1)[table.coords[:, 1] * nx + table.coords[:, 0]] = True
+    assert torch.all(spatial[:, ~occupied] == 0)
+    assert torch.any(unmasked[:, ~occupied] != 0)  # the mask is what makes it sparse
+    torch.testing.assert_close(spatial[:, occupied], unmasked[:, occupied])
+
+
+def test_centre_offsets_widen_the_vfe_input() -> None:
+    lite = get_preset("lite")
+    assert not lite.centre_offsets  # VoxelNet's 7-d input (README "The detector")
+    det = Detector(replace(lite, centre_offsets=True)).eval()
+    voxels = det.voxelize(_cloud(300, 4, 10.0))
+    assert voxels.points.shape[2] == 10
+    with torch.no_grad():
+        assert det.voxel_features(voxels).features.shape == (len(voxels), 32)

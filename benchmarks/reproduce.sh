@@ -1,0 +1,50 @@
+#!/usr/bin/env bash
+# Regenerate every table and plot in benchmarks/results/ from the shipped weights.
+#
+#   bash benchmarks/reproduce.sh            # about 30 min on 2 CPU cores, in the project's venv
+#
+# Two streams run side by side, one torch thread each (two OpenMP threads per process on a
+# 2-core box made steps 10-20x slower). Test scenes are simulated once into runs/data and
+# shared. Each step's log goes to runs/reproduce/<step>.log; the script stops at the first
+# failing step and names it.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+export OMP_NUM_THREADS=1 PYTHONPATH="${PYTHONPATH:-}:."
+PY=${PYTHON:-python}
+LOGS=runs/reproduce
+mkdir -p "$LOGS"
+
+step() {  # step NAME COMMAND...: run one step, its output into $LOGS/NAME.log
+    local name=$1
+    shift
+    local start=$SECONDS
+    if "$@" >"$LOGS/$name.log" 2>&1; then
+        echo "done   $name ($((SECONDS - start)) s)"
+    else
+        echo "FAILED $name: see $LOGS/$name.log" >&2
+        return 1
+    fi
+}
+
+# The test scenes both streams read, simulated once up front so they never race.
+step baseline fcooper evaluate --weights fcooper/weights/lite.pt --split test --fusion none \
+    --out benchmarks/results/baseline
+
+accuracy() {
+    step table1 "$PY" benchmarks/table1.py
+    step robustness "$PY" benchmarks/robustness.py
+}
+bytes_and_speed() {
+    step channels "$PY" benchmarks/channels.py
+    step payload "$PY" benchmarks/payload.py
+    step edge_speed "$PY" benchmarks/edge_speed.py
+    step detector_speed "$PY" benchmarks/detector_speed.py
+}
+accuracy &
+a=$!
+bytes_and_speed &
+b=$!
+status=0
+wait $a || status=1
+wait $b || status=1
+exit $status
