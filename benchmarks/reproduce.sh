@@ -3,9 +3,10 @@
 #
 #   bash benchmarks/reproduce.sh            # about 30 min on 2 CPU cores, in the project's venv
 #
-# Two streams run side by side, one torch thread each (two OpenMP threads per process on a
-# 2-core box made steps 10-20x slower). Test scenes are simulated once into runs/data and
-# shared. Each step's log goes to runs/reproduce/<step>.log; the script stops at the first
+# The accuracy and payload benchmarks run as two streams side by side, one torch thread each
+# (two OpenMP threads per process on a 2-core box made steps 10-20x slower); the timing
+# benchmarks run last, alone, and set their own thread counts. Test scenes are simulated once
+# into runs/data and shared. Each step's log goes to runs/reproduce/<step>.log; the script stops at the first
 # failing step and names it.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -34,17 +35,18 @@ accuracy() {
     step table1 "$PY" benchmarks/table1.py
     step robustness "$PY" benchmarks/robustness.py
 }
-bytes_and_speed() {
+bytes() {
     step channels "$PY" benchmarks/channels.py
     step payload "$PY" benchmarks/payload.py
-    step edge_speed "$PY" benchmarks/edge_speed.py
-    step detector_speed "$PY" benchmarks/detector_speed.py
 }
 accuracy &
 a=$!
-bytes_and_speed &
+bytes &
 b=$!
 status=0
 wait $a || status=1
 wait $b || status=1
-exit $status
+[ $status -eq 0 ] || exit $status
+# Timings last and alone: a busy second core would be measured too.
+step edge_speed "$PY" benchmarks/edge_speed.py
+step detector_speed "$PY" benchmarks/detector_speed.py

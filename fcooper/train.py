@@ -175,8 +175,10 @@ def train(
             "file": str(config.init_weights),
             "sha256": loaded.sha256,
             # The recipe of the weights this run starts from, so the chain is reproducible.
-            **{k: loaded.manifest.get(k) for k in ("command", "train_seeds", "metrics")},
-            "train_seconds": loaded.manifest.get("train_seconds"),
+            **{
+                k: loaded.manifest.get(k)
+                for k in ("command", "train_seeds", "metrics", "train_seconds")
+            },
         }
         if start_from.config.name != config.preset:
             raise ConfigError(
