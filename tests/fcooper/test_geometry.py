@@ -6,7 +6,8 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+import shapely
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from shapely.geometry import Polygon
 
@@ -144,7 +145,9 @@ def test_iou_empty_inputs() -> None:
 
 def _shapely_iou(a: np.ndarray, b: np.ndarray) -> float:
     pa, pb = Polygon(g.bev_corners(a)[0]), Polygon(g.bev_corners(b)[0])
-    inter = pa.intersection(pb).area
+    # GEOS's floating overlay can return an empty intersection for boxes whose edges coincide
+    # up to rounding (a box nested in another of the same width); a snapped overlay cannot.
+    inter = shapely.intersection(pa, pb, grid_size=1e-9).area
     return inter / (pa.area + pb.area - inter)
 
 
@@ -153,6 +156,7 @@ box_st = st.tuples(st.floats(-3, 3), st.floats(-3, 3), st.floats(0.5, 6), st.flo
 
 @settings(max_examples=300, deadline=None)
 @given(box_st, box_st)
+@example((-1.5, 0.0, 2.3125, 0.75, -2.484375), (-1.5, 0.0, 0.75, 0.75, -2.484375))  # nested
 def test_bev_iou_matches_shapely(ba: tuple[float, ...], bb: tuple[float, ...]) -> None:
     a = np.array([_box(*ba)])
     b = np.array([_box(*bb)])

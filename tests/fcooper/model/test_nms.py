@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import shapely
 import torch
 from shapely.geometry import Polygon
 
@@ -17,7 +18,8 @@ def _slow_nms(boxes: np.ndarray, scores: np.ndarray, thr: float) -> list[int]:
     for i in remaining:
         ok = True
         for j in keep:
-            inter = polys[i].intersection(polys[j]).area
+            # Snapped overlay: GEOS's floating one can miss nested boxes with shared edges.
+            inter = shapely.intersection(polys[i], polys[j], grid_size=1e-9).area
             if inter / (polys[i].area + polys[j].area - inter) > thr:
                 ok = False
                 break
