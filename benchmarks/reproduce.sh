@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Regenerate every table and plot in benchmarks/results/ from the shipped weights.
 #
-#   bash benchmarks/reproduce.sh            # about 30 min on 2 CPU cores, in the project's venv
+#   bash benchmarks/reproduce.sh            # ~20 min on 2 CPU cores (14 once scenes exist), in the venv
 #
 # The accuracy and payload benchmarks run as two streams side by side, one torch thread each
 # (two OpenMP threads per process on a 2-core box made steps 10-20x slower); the timing

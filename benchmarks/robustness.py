@@ -176,6 +176,14 @@ def main() -> None:
                     marker="o",
                     label=f"{m} {li}",
                 )
+        if ax is axes[0]:  # the drift sweep shares its samples with the single vehicle
+            for k, li in enumerate(("vlp16", "hdl64")):
+                ax.axhline(
+                    100 * single.get(f"{li}/all", math.nan),
+                    color=f"C{k}",
+                    linestyle=":",
+                    label=f"single vehicle {li}",
+                )
         ax.set_xlabel(label)
         ax.set_ylabel("AP@0.7 (%)")
         ax.grid(alpha=0.3)
