@@ -1,13 +1,14 @@
 #!/usr/bin/env bash
 # Regenerate every table and plot in benchmarks/results/ from the shipped weights.
 #
-#   bash benchmarks/reproduce.sh            # ~20 min on 2 CPU cores (14 once scenes exist), in the venv
+#   bash benchmarks/reproduce.sh     # in the project's venv; ~20 min on 2 CPU cores, 14 once the
+#                                    # test scenes are simulated
 #
 # The accuracy and payload benchmarks run as two streams side by side, one torch thread each
 # (two OpenMP threads per process on a 2-core box made steps 10-20x slower); the timing
 # benchmarks run last, alone, and set their own thread counts. Test scenes are simulated once
-# into runs/data and shared. Each step's log goes to runs/reproduce/<step>.log; the script stops at the first
-# failing step and names it.
+# into runs/data and shared. Each step's log goes to runs/reproduce/<step>.log; the script
+# stops at the first failing step and names it.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export OMP_NUM_THREADS=1 PYTHONPATH="${PYTHONPATH:-}:."
