@@ -17,6 +17,7 @@ from fcooper.datasets import DataSpec, scene_set
 from fcooper.evaluate import eval_frames, overall_ap
 from fcooper.machine import machine_info, write_results
 from fcooper.model.weights import load_detector
+from fcooper.report import percent
 from fcooper.samples import GroundTruth
 
 # --- configuration -------------------------------------------------------------------------
@@ -72,12 +73,7 @@ def main() -> None:
         "|---|" + "---:|" * len(cols),
     ]
     for name, ap in results.items():
-        cells = [
-            "-"
-            if math.isnan(ap.get(c.replace(" ", "/"), math.nan))
-            else f"{100 * ap[c.replace(' ', '/')]:.1f}"
-            for c in cols
-        ]
+        cells = [percent(ap.get(c.replace(" ", "/"), math.nan)) for c in cols]
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
     write_results(
         OUT,

@@ -44,6 +44,7 @@ from fcooper.machine import machine_info, median_ms, write_results
 from fcooper.model import Detections, Detector
 from fcooper.model.weights import load_detector
 from fcooper.reducers import foreground_mask, select_cells, select_voxels
+from fcooper.report import percent
 from fcooper.samples import GroundTruth, Sample
 
 # --- configuration -------------------------------------------------------------------------
@@ -198,11 +199,13 @@ def _run_sample(
         (f, det.voxel_features(det.voxelize(torch.from_numpy(f.points)))) for f in sample.neighbours
     ]
     peer_maps = [det.spatial_features([t])[0] for _, t in peers]
+    # One RPN pass per neighbour, shared by every foreground variant.
+    peer_masks = [foreground_mask(det, m) for m in peer_maps]
     for v in VARIANTS:
         channels = _channels(v, S, ranking)
         received = []
-        for (frame, table), spatial in zip(peers, peer_maps, strict=True):
-            mask = foreground_mask(det, spatial) if v.foreground else None
+        for (frame, table), spatial, fg in zip(peers, peer_maps, peer_masks, strict=True):
+            mask = fg if v.foreground else None
             payload: Payload
             if v.kind == "voxel":
                 payload = VoxelPayload.from_features(
@@ -223,10 +226,12 @@ def _run_sample(
             st = stats[(v.name, sample.lidar)]
             st["wire"].append(len(body))
             st["memory"].append(_memory_bytes(payload))
-            # Warm medians per frame: one cold call on a shared 2-core box is mostly noise.
+            # Warm medians per frame (the calls above were the warm-up): one cold call on a
+            # shared 2-core box is mostly noise.
             enc = partial(encode, wire_frame, compression="zstd", dtype=v.dtype)
-            st["encode_s"].append(median_ms(enc, CODEC_REPEATS) / 1e3)
-            st["decode_s"].append(median_ms(partial(decode, body, "zstd"), CODEC_REPEATS) / 1e3)
+            dec = partial(decode, body, "zstd")
+            st["encode_s"].append(median_ms(enc, CODEC_REPEATS, warmup=0) / 1e3)
+            st["decode_s"].append(median_ms(dec, CODEC_REPEATS, warmup=0) / 1e3)
             T = relative_transform(T_world_r, pose_to_matrix(np.asarray(decoded.pose)))
             received.append((decoded.payload, T))
         if v.kind == "voxel":
@@ -243,10 +248,6 @@ def _run_sample(
             boxes = [(p.to_detections(), T) for p, T in received if isinstance(p, BoxesPayload)]
             dets = late_boxes(own_dets, boxes, det.config.nms_iou)
         record(v.name, dets)
-
-
-def _pct(x: float) -> str:
-    return "-" if math.isnan(x) else f"{100 * x:.1f}"
 
 
 def _write(rows: list[Row], single: dict[str, dict[str, float]], sha: str, n: int) -> None:
@@ -268,14 +269,14 @@ def _write(rows: list[Row], single: dict[str, dict[str, float]], sha: str, n: in
         lines.append(
             f"| {r.variant} | {r.lidar} | {r.memory_bytes / 1e3:.1f} | {r.wire_bytes / 1e3:.1f} | "
             f"{r.encode_mb_s:.0f} | {r.decode_mb_s:.0f} | {tx[0]:.0f} | {tx[1]:.0f} | "
-            f"{_pct(r.ap_near)} | {_pct(r.ap_far)} | {_pct(r.ap_all)} |"
+            f"{percent(r.ap_near)} | {percent(r.ap_far)} | {percent(r.ap_all)} |"
         )
     lines += [
         "",
         "Single vehicle (no payload): "
         + ", ".join(
-            f"{li} AP near {_pct(a.get(li + '/near', math.nan))} "
-            f"far {_pct(a.get(li + '/far', math.nan))}"
+            f"{li} AP near {percent(a.get(li + '/near', math.nan))} "
+            f"far {percent(a.get(li + '/far', math.nan))}"
             for li, a in single.items()
         ),
     ]

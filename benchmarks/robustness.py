@@ -24,6 +24,7 @@ from fcooper.datasets import DataSpec, scene_set
 from fcooper.evaluate import eval_frames, overall_ap
 from fcooper.machine import machine_info, write_results
 from fcooper.model.weights import load_detector
+from fcooper.report import percent
 from fcooper.samples import GroundTruth, Sample, make_samples
 from fcooper.voxel import VoxelGrid
 
@@ -126,14 +127,13 @@ def main() -> None:
             for li in ("vlp16", "hdl64"):
                 for r in ("near", "far", "all"):
                     ap = by_mode[m].get(f"{li}/{r}", math.nan)
-                    cells.append("-" if math.isnan(ap) else f"{100 * ap:.1f}")
+                    cells.append(percent(ap))
         lines.append(f"| {setting} | " + " | ".join(cells) + " |")
-    pct = "{:.1f}".format
     lines += [
         "",
         "The single vehicle on the same (drift-free) samples, all ranges: VLP-16 "
-        f"{pct(100 * single.get('vlp16/all', math.nan))}, HDL-64E "
-        f"{pct(100 * single.get('hdl64/all', math.nan))} (drift does not touch it).",
+        f"{percent(single.get('vlp16/all', math.nan))}, HDL-64E "
+        f"{percent(single.get('hdl64/all', math.nan))} (drift does not touch it).",
         "",
         f"VFF with the default boundary tolerance ({FusionSettings().tol:g} m) and a wider one "
         f"({WIDE_TOL:g} m), all ranges:",
@@ -143,7 +143,7 @@ def main() -> None:
     ]
     for key, wide_ap in wide.items():
         cells = [
-            pct(100 * by.get(f"{li}/all", math.nan))
+            percent(by.get(f"{li}/all", math.nan))
             for li in ("vlp16", "hdl64")
             for by in (results[key]["vff"], wide_ap)
         ]

@@ -17,12 +17,9 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from fcooper.datasets import DataSpec, scene_set
-from fcooper.evaluate import frame_ap
+from fcooper.evaluate import APRow, frame_ap
 from fcooper.machine import write_results
-from fcooper.model import get_preset
-from fcooper.report import run_evaluation
-from fcooper.samples import GroundTruth, receiver_truth
+from fcooper.report import percent, run_evaluation
 
 # --- configuration -------------------------------------------------------------------------
 WEIGHTS = Path("fcooper/weights/lite.pt")
@@ -43,23 +40,19 @@ PAPER = {
 # -------------------------------------------------------------------------------------------
 
 
-def _fmt(x: float) -> str:
-    return "-" if math.isnan(x) else f"{100 * x:.1f}"
-
-
-def _visibility(min_points: int) -> dict[tuple[str, str], tuple[int, float]]:
-    """Per (scenario, sensor) and overall: cooperative ground-truth cars summed over receiver
-    samples, and the share of them the receiver sees itself (>= min_points own hits)."""
-    spec = DataSpec(DATA, SCENES, FRAMES)
-    grid = get_preset("lite").grid
-    counts: dict[tuple[str, str], list[int]] = {}
-    for s in scene_set(SPLIT, spec, grid, min_points, GroundTruth.COOPERATIVE):
-        own, _ = receiver_truth(s.receiver, s.labels, grid, min_points, GroundTruth.OWN)
-        for key in ((s.scenario, s.lidar), ("all", s.lidar)):
-            c = counts.setdefault(key, [0, 0])
-            c[0] += len(s.gt_boxes)
-            c[1] += len(own)
-    return {k: (coop, own / max(coop, 1)) for k, (coop, own) in counts.items()}
+def _visibility(rows: list[APRow]) -> dict[tuple[str, str], tuple[int, float]]:
+    """Per (scenario, sensor), "all" included: cooperative ground-truth cars summed over receiver
+    samples, and the share of them the receiver sees itself — from the single-vehicle rows."""
+    gt = {
+        (r.scenario, r.lidar, r.truth): r.num_gt
+        for r in rows
+        if r.range == "all" and r.iou == "bev" and r.threshold == 0.7
+    }
+    return {
+        (scenario, lidar): (coop, gt.get((scenario, lidar, "own"), 0) / max(coop, 1))
+        for (scenario, lidar, truth), coop in gt.items()
+        if truth == TRUTH
+    }
 
 
 def main() -> None:
@@ -80,7 +73,7 @@ def main() -> None:
     }
     groups = sorted({(k[1], k[2]) for k in index}, key=lambda g: (g[0] == "all", g))
     meta = report.meta
-    seen = _visibility(meta["min_points"])
+    seen = _visibility(report.rows["none"])
     lines = [
         "# Table 1 on the simulated test split",
         "",
@@ -102,7 +95,7 @@ def main() -> None:
         for m in MODES:
             for rng in ("near", "far"):
                 row = index.get((m, scenario, lidar, rng))
-                cells.append(_fmt(row.ap) if row else "-")
+                cells.append(percent(row.ap) if row else "-")
         cars, share = seen.get((scenario, lidar), (0, math.nan))
         cells += [str(cars), f"{share:.0%}"]
         lines.append(f"| {scenario} | {lidar} | " + " | ".join(cells) + " |")

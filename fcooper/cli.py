@@ -350,10 +350,8 @@ def main() -> None:
     """Console entry: run the app, turning our errors into one line and exit code 1."""
     try:
         app()
-    except FCooperError as exc:
-        err_console.print(f"[bold red]error:[/] {exc}", highlight=False, soft_wrap=True)
-        sys.exit(1)
-    except OSError as exc:  # unreadable input, read-only output, full disk: name it, no traceback
+    # OSError: unreadable input, read-only output, full disk — named in one line, no traceback.
+    except (FCooperError, OSError) as exc:
         err_console.print(f"[bold red]error:[/] {exc}", highlight=False, soft_wrap=True)
         sys.exit(1)
     except KeyboardInterrupt:

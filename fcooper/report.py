@@ -18,7 +18,7 @@ from fcooper.machine import machine_info
 from fcooper.model.weights import load_detector
 from fcooper.samples import GroundTruth
 
-__all__ = ["EvalReport", "run_evaluation"]
+__all__ = ["EvalReport", "percent", "run_evaluation"]
 
 TRUTHS = (GroundTruth.OWN.value, GroundTruth.COOPERATIVE.value)
 
@@ -74,8 +74,9 @@ def _row_json(row: APRow) -> dict[str, Any]:
     return d
 
 
-def _fmt(x: float) -> str:
-    return "-" if math.isnan(x) else f"{100 * x:.1f}"
+def percent(ap: float) -> str:
+    """An AP in [0, 1] as the tables print it: percent with one decimal, ``-`` for NaN."""
+    return "-" if math.isnan(ap) else f"{100 * ap:.1f}"
 
 
 def _table(rows: Sequence[APRow], thr: float) -> list[str]:
@@ -92,7 +93,7 @@ def _table(rows: Sequence[APRow], thr: float) -> list[str]:
             for rng in ("near", "far", "all"):
                 bev = index.get((scenario, lidar, truth, rng, "bev"))
                 d3 = index.get((scenario, lidar, truth, rng, "3d"))
-                cells.append(f"{_fmt(bev.ap)} ({_fmt(d3.ap)})" if bev and d3 else "-")
+                cells.append(f"{percent(bev.ap)} ({percent(d3.ap)})" if bev and d3 else "-")
         own = index.get((scenario, lidar, "own", "all", "bev"))
         coop = index.get((scenario, lidar, "cooperative", "all", "bev"))
         share = f"{own.num_gt / coop.num_gt:.0%}" if own and coop and coop.num_gt else "-"

@@ -45,6 +45,13 @@ def manifest_path(weights: Path) -> Path:
     return weights.with_suffix(".json")
 
 
+def _write_manifest(path: Path, manifest: dict[str, Any]) -> None:
+    """Write ``manifest`` to ``path`` atomically: a concurrent reader sees the old or the new."""
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(json.dumps(manifest, indent=2) + "\n")
+    tmp.replace(path)
+
+
 def save_weights(detector: Detector, path: Path, manifest: dict[str, Any]) -> dict[str, Any]:
     """Write ``path`` and its manifest; returns the manifest as written (with hash and preset)."""
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -58,9 +65,7 @@ def save_weights(detector: Detector, path: Path, manifest: dict[str, Any]) -> di
         "file": path.name,
         **manifest,
     }
-    tmp_manifest = manifest_path(path).with_name(f".{manifest_path(path).name}.tmp")
-    tmp_manifest.write_text(json.dumps(full, indent=2) + "\n")
-    tmp_manifest.replace(manifest_path(path))
+    _write_manifest(manifest_path(path), full)
     return full
 
 
@@ -129,7 +134,5 @@ def update_manifest(weights: Path, fields: dict[str, Any]) -> dict[str, Any]:
     if manifest.get("sha256") not in (None, file_sha256(weights)):
         raise WeightsError(f"{mpath}: sha256 does not match {weights.name} (stale manifest?)")
     manifest.update(fields)
-    tmp = mpath.with_name(f".{mpath.name}.tmp")
-    tmp.write_text(json.dumps(manifest, indent=2) + "\n")
-    tmp.replace(mpath)  # atomic: a concurrent reader sees the old or the new manifest
+    _write_manifest(mpath, manifest)
     return manifest
