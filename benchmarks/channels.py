@@ -15,7 +15,7 @@ from fcooper.channels import channel_range, top_k
 from fcooper.cooperative import CooperativeDetector, FusionSettings
 from fcooper.datasets import DataSpec, scene_set
 from fcooper.evaluate import eval_frames, overall_ap
-from fcooper.machine import machine_info, write_results
+from fcooper.machine import benchmark_options, machine_info, write_results
 from fcooper.model.weights import load_detector
 from fcooper.report import percent
 from fcooper.samples import GroundTruth
@@ -32,7 +32,8 @@ OUT = Path(__file__).parent / "results" / "channels"
 
 
 def main() -> None:
-    loaded = load_detector(WEIGHTS)
+    args = benchmark_options(__doc__, OUT, weights=WEIGHTS, scenes=SCENES, frames=FRAMES, data=DATA)
+    loaded = load_detector(args.weights)
     det = loaded.detector
     S = det.config.spatial_channels
     ranking = loaded.manifest.get("channel_ranking")
@@ -49,7 +50,7 @@ def main() -> None:
     samples = list(
         scene_set(
             "test",
-            DataSpec(DATA, SCENES, FRAMES),
+            DataSpec(args.data, args.scenes, args.frames),
             det.config.grid,
             MIN_POINTS,
             GroundTruth.COOPERATIVE,
@@ -76,7 +77,7 @@ def main() -> None:
         cells = [percent(ap.get(c.replace(" ", "/"), math.nan)) for c in cols]
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
     write_results(
-        OUT,
+        args.out,
         {
             "machine": info,
             "weights_sha256": loaded.sha256,

@@ -2,7 +2,8 @@
 
 Vehicle part: voxelize + VFE (VFF payload), + middle layers (SFF payload), on a simulated
 HDL-64E frame (~110-120k points). Edge part: RPN + decoding + NMS on one spatial map. Medians
-over REPEATS runs after WARMUP, inference mode, batch 1, for each torch thread count. Writes
+over REPEATS runs (paper: a tenth) after WARMUP, inference mode, batch 1, for each torch thread
+count. Writes
 benchmarks/results/detector_speed.{md,json}. Run: ``python benchmarks/detector_speed.py``.
 """
 
@@ -14,12 +15,13 @@ from pathlib import Path
 
 import torch
 
-from fcooper.machine import machine_info, median_ms, write_results
+from fcooper.machine import benchmark_options, machine_info, median_ms, write_results
 from fcooper.model import Detector, get_preset
 from fcooper.sim import SimConfig, simulate_frames
 
 # --- configuration -------------------------------------------------------------------------
-PRESETS = {"lite": 30, "paper": 3}  # preset -> repeats (paper is meant for a GPU: few runs)
+PRESETS = "lite,paper"
+REPEATS = 30  # the paper preset (meant for a GPU) runs a tenth as often
 WARMUP = 3
 THREADS = (1, 2)
 SCENE = SimConfig(scenario="multi-lane", vehicles=2, frames=1, lidar="hdl64", seed=20_000)
@@ -49,10 +51,12 @@ def _time_stages(det: Detector, points: torch.Tensor, repeats: int) -> dict[str,
 
 
 def main() -> None:
+    args = benchmark_options(__doc__, OUT, presets=PRESETS, repeats=REPEATS)
     _, frames, _ = next(iter(simulate_frames(SCENE)))
     points = torch.from_numpy(frames["car0"].points)
     rows: list[dict[str, float | str]] = []
-    for preset, repeats in PRESETS.items():
+    for preset in args.presets.split(","):
+        repeats = args.repeats if preset != "paper" else max(1, args.repeats // 10)
         det = Detector(get_preset(preset)).eval()
         for threads in THREADS:
             torch.set_num_threads(threads)
@@ -78,7 +82,7 @@ def main() -> None:
             f"{r['vfe_ms']:.1f} | {r['middle_ms']:.1f} | {r['vehicle_vff_ms']:.1f} | "
             f"{r['vehicle_sff_ms']:.1f} | {r['rpn_nms_ms']:.1f} |"
         )
-    write_results(OUT, {"machine": info, "rows": rows}, lines)
+    write_results(args.out, {"machine": info, "rows": rows}, lines)
 
 
 if __name__ == "__main__":

@@ -14,7 +14,7 @@ import torch
 
 from fcooper.fusion import sff, vff
 from fcooper.geometry import pose_to_matrix, relative_transform
-from fcooper.machine import machine_info, median_ms, write_results
+from fcooper.machine import benchmark_options, machine_info, median_ms, write_results
 from fcooper.model import Detector, get_preset
 from fcooper.model.weights import load_detector
 from fcooper.sim import SimConfig, simulate_frames
@@ -32,7 +32,7 @@ OUT = Path(__file__).parent / "results" / "edge_speed"
 # -------------------------------------------------------------------------------------------
 
 
-def _rows(det: Detector, config: SimConfig) -> list[dict[str, object]]:
+def _rows(det: Detector, config: SimConfig, repeats: int) -> list[dict[str, object]]:
     _, frames, _ = next(iter(simulate_frames(config)))
     ids = sorted(frames)
     with torch.inference_mode():
@@ -55,20 +55,25 @@ def _rows(det: Detector, config: SimConfig) -> list[dict[str, object]]:
                     "threads": threads,
                     "voxels": [len(t) for t in tables],
                     "fused_voxels": len(fused),
-                    "vff_fuse_ms": median_ms(lambda: vff(tables[0], senders, grid, TOL), REPEATS),
+                    "vff_fuse_ms": median_ms(lambda: vff(tables[0], senders, grid, TOL), repeats),
                     "vff_middle_rpn_nms_ms": median_ms(
-                        lambda: det.detect(det.spatial_features([fused])), REPEATS
+                        lambda: det.detect(det.spatial_features([fused])), repeats
                     ),
-                    "sff_fuse_ms": median_ms(lambda: sff(maps[0], warps, grid), REPEATS),
-                    "rpn_nms_ms": median_ms(lambda: det.detect(maps[:1]), REPEATS),
+                    "sff_fuse_ms": median_ms(lambda: sff(maps[0], warps, grid), repeats),
+                    "rpn_nms_ms": median_ms(lambda: det.detect(maps[:1]), repeats),
                 }
             )
     return rows
 
 
 def main() -> None:
-    det = load_detector(WEIGHTS).detector if WEIGHTS.exists() else Detector(get_preset("lite"))
-    rows = [row for config in SCENES for row in _rows(det.eval(), config)]
+    args = benchmark_options(__doc__, OUT, weights=WEIGHTS, repeats=REPEATS)
+    det = (
+        load_detector(args.weights).detector
+        if args.weights.exists()
+        else Detector(get_preset("lite"))
+    )
+    rows = [row for config in SCENES for row in _rows(det.eval(), config, args.repeats)]
     info = machine_info()
     lines = [
         "# Edge: fusing two neighbours, then RPN + NMS (median ms, lite preset)",
@@ -86,7 +91,7 @@ def main() -> None:
             f"{r['vff_middle_rpn_nms_ms']:.1f} | {r['sff_fuse_ms']:.1f} | "
             f"{r['rpn_nms_ms']:.1f} |"
         )
-    write_results(OUT, {"machine": info, "rows": rows}, lines)
+    write_results(args.out, {"machine": info, "rows": rows}, lines)
 
 
 if __name__ == "__main__":

@@ -40,7 +40,7 @@ from fcooper.datasets import DataSpec, scene_set
 from fcooper.evaluate import EvalFrame, overall_ap
 from fcooper.fusion import late_boxes, raw_points, sff, vff
 from fcooper.geometry import pose_to_matrix, relative_transform
-from fcooper.machine import machine_info, median_ms, write_results
+from fcooper.machine import benchmark_options, machine_info, median_ms, write_results
 from fcooper.model import Detections, Detector
 from fcooper.model.weights import load_detector
 from fcooper.reducers import foreground_mask, select_cells, select_voxels
@@ -125,13 +125,20 @@ def _memory_bytes(payload: Payload) -> int:
 
 @torch.no_grad()
 def main() -> None:
-    loaded = load_detector(WEIGHTS)
+    args = benchmark_options(__doc__, OUT, weights=WEIGHTS, scenes=SCENES, frames=FRAMES, data=DATA)
+    loaded = load_detector(args.weights)
     det: Detector = loaded.detector
     grid = det.config.grid
     S = det.config.spatial_channels
     ranking = loaded.manifest.get("channel_ranking")
     samples = list(
-        scene_set("test", DataSpec(DATA, SCENES, FRAMES), grid, MIN_POINTS, GroundTruth.COOPERATIVE)
+        scene_set(
+            "test",
+            DataSpec(args.data, args.scenes, args.frames),
+            grid,
+            MIN_POINTS,
+            GroundTruth.COOPERATIVE,
+        )
     )
     stats: dict[tuple[str, str], dict[str, list[float]]] = defaultdict(lambda: defaultdict(list))
     frames: dict[str, list[EvalFrame]] = defaultdict(list)
@@ -163,7 +170,7 @@ def main() -> None:
         li: overall_ap([f for f in frames["single vehicle"] if f.lidar == li])
         for li in ("vlp16", "hdl64")
     }
-    _write(rows, single, loaded.sha256, len(samples))
+    _write(args.out, rows, single, loaded.sha256, len(samples))
 
 
 def _run_sample(
@@ -250,7 +257,9 @@ def _run_sample(
         record(v.name, dets)
 
 
-def _write(rows: list[Row], single: dict[str, dict[str, float]], sha: str, n: int) -> None:
+def _write(
+    out: Path, rows: list[Row], single: dict[str, dict[str, float]], sha: str, n: int
+) -> None:
     info = machine_info()
     lines = [
         "# Payload per neighbour frame: bytes, codec speed, link time and AP",
@@ -281,7 +290,7 @@ def _write(rows: list[Row], single: dict[str, dict[str, float]], sha: str, n: in
         ),
     ]
     write_results(
-        OUT,
+        out,
         {
             "machine": info,
             "weights_sha256": sha,
@@ -315,7 +324,7 @@ def _write(rows: list[Row], single: dict[str, dict[str, float]], sha: str, n: in
     ax.set_ylabel("AP@0.7, cooperative truth (%)")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7)
-    fig.savefig(OUT.with_suffix(".png"), bbox_inches="tight")
+    fig.savefig(out.with_suffix(".png"), bbox_inches="tight")
 
 
 if __name__ == "__main__":

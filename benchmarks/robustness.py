@@ -4,8 +4,9 @@ Drift: the test scenes are re-simulated with Gaussian pose noise (the believed p
 points and the truth do not), and fusion aligns neighbours with the noisy poses. Skew: scenes
 are simulated at 20 Hz with moving traffic and each receiver capture is fused with its
 neighbours' captures 0 / 50 / 100 / 200 ms earlier, as a late upload would arrive at the edge.
-AP@0.7 rotated BEV IoU, cooperative ground truth. Writes benchmarks/results/robustness.{md,json}
-and robustness.png. Run: ``python benchmarks/robustness.py``.
+AP@0.7 (and AP@0.5 for the all-range summary) rotated BEV IoU, cooperative ground truth.
+Writes benchmarks/results/robustness.{md,json} and robustness.png.
+Run: ``python benchmarks/robustness.py``.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ import matplotlib.pyplot as plt
 from fcooper.cooperative import CooperativeDetector, FusionSettings
 from fcooper.datasets import DataSpec, scene_set
 from fcooper.evaluate import eval_frames, overall_ap
-from fcooper.machine import machine_info, write_results
+from fcooper.machine import benchmark_options, machine_info, write_results
 from fcooper.model.weights import load_detector
 from fcooper.report import percent
 from fcooper.samples import GroundTruth, Sample, make_samples
@@ -54,8 +55,24 @@ OUT = Path(__file__).parent / "results" / "robustness"
 # -------------------------------------------------------------------------------------------
 
 
-def _ap(coop: CooperativeDetector, samples: list[Sample], mode: str) -> dict[str, float]:
-    return overall_ap(eval_frames(coop, samples, mode))
+APs = tuple[dict[str, float], dict[str, float]]  # AP@0.7, AP@0.5 keyed "<lidar>/<range>"
+
+
+def _ap(coop: CooperativeDetector, samples: list[Sample], mode: str) -> APs:
+    frames = eval_frames(coop, samples, mode)
+    return overall_ap(frames), overall_ap(frames, threshold=0.5)
+
+
+def _crossover(results: dict[str, dict[str, APs]], single: APs, lidar: str) -> str:
+    """The drift settings at which VFF and SFF still beat the single vehicle (AP@0.7, all)."""
+    floor = single[0].get(f"{lidar}/all", math.nan)
+    keep = [
+        k.removeprefix("drift ")
+        for k, by in results.items()
+        if k.startswith("drift")
+        and all(by[m][0].get(f"{lidar}/all", math.nan) > floor for m in MODES)
+    ]
+    return ", ".join(keep) or "none"
 
 
 def _skewed(spec: DataSpec, steps: int, grid: VoxelGrid) -> list[Sample]:
@@ -83,15 +100,18 @@ def _skewed(spec: DataSpec, steps: int, grid: VoxelGrid) -> list[Sample]:
 
 
 def main() -> None:
-    loaded = load_detector(WEIGHTS)
+    args = benchmark_options(__doc__, OUT, weights=WEIGHTS, scenes=SCENES, frames=FRAMES, data=DATA)
+    loaded = load_detector(args.weights)
     grid = loaded.detector.config.grid
-    results: dict[str, dict[str, dict[str, float]]] = {}
-    wide: dict[str, dict[str, float]] = {}  # VFF with WIDE_TOL, by drift setting
+    results: dict[str, dict[str, APs]] = {}
+    wide: dict[str, APs] = {}  # VFF with WIDE_TOL, by drift setting
     coop = CooperativeDetector(loaded.detector)
     wide_coop = CooperativeDetector(loaded.detector, FusionSettings(tol=WIDE_TOL))
-    single: dict[str, float] = {}
+    single: APs = ({}, {})
     for metres, degrees in DRIFT:
-        spec = DataSpec(DATA, SCENES, FRAMES, pose_noise_m=metres, pose_noise_deg=degrees)
+        spec = DataSpec(
+            args.data, args.scenes, args.frames, pose_noise_m=metres, pose_noise_deg=degrees
+        )
         samples = list(scene_set("test", spec, grid, MIN_POINTS, GroundTruth.COOPERATIVE))
         key = f"drift {metres:g} m {degrees:g} deg"
         results[key] = {m: _ap(coop, samples, m) for m in MODES}
@@ -99,14 +119,14 @@ def main() -> None:
             single = _ap(coop, samples, "none")  # the floor fusion must stay above
         if (metres, degrees) in WIDE_TOL_ROWS:
             wide[key] = _ap(wide_coop, samples, "vff")
-        print(metres, degrees, results[key], flush=True)
-    skew_spec = DataSpec(DATA, SCENES, FRAMES + max(SKEW_STEPS), rate_hz=SKEW_HZ)
+        print(metres, degrees, {m: ap[0] for m, ap in results[key].items()}, flush=True)
+    skew_spec = DataSpec(args.data, args.scenes, args.frames + max(SKEW_STEPS), rate_hz=SKEW_HZ)
     lenient = CooperativeDetector(loaded.detector, FusionSettings(max_skew=1.0))
     for steps in SKEW_STEPS:
         samples = _skewed(skew_spec, steps, grid)
         ms = 1000 * steps / SKEW_HZ
         results[f"skew {ms:g} ms"] = {m: _ap(lenient, samples, m) for m in MODES}
-        print(ms, results[f"skew {ms:g} ms"], flush=True)
+        print(ms, {m: ap[0] for m, ap in results[f"skew {ms:g} ms"].items()}, flush=True)
 
     info = machine_info()
     cols = [
@@ -115,7 +135,7 @@ def main() -> None:
     lines = [
         "# Robustness: GPS/IMU drift and capture-time skew",
         "",
-        f"AP@0.7 (%), rotated BEV IoU, cooperative truth, test split ({SCENES} scenes per "
+        f"AP@0.7 (%), rotated BEV IoU, cooperative truth, test split ({args.scenes} scenes per "
         f"scenario and sensor). Weights sha256 `{loaded.sha256[:16]}`. Machine: {info['cpu']}.",
         "",
         "| setting | " + " | ".join(cols) + " |",
@@ -126,14 +146,34 @@ def main() -> None:
         for m in MODES:
             for li in ("vlp16", "hdl64"):
                 for r in ("near", "far", "all"):
-                    ap = by_mode[m].get(f"{li}/{r}", math.nan)
+                    ap = by_mode[m][0].get(f"{li}/{r}", math.nan)
                     cells.append(percent(ap))
         lines.append(f"| {setting} | " + " | ".join(cells) + " |")
     lines += [
         "",
         "The single vehicle on the same (drift-free) samples, all ranges: VLP-16 "
-        f"{percent(single.get('vlp16/all', math.nan))}, HDL-64E "
-        f"{percent(single.get('hdl64/all', math.nan))} (drift does not touch it).",
+        f"{percent(single[0].get('vlp16/all', math.nan))}, HDL-64E "
+        f"{percent(single[0].get('hdl64/all', math.nan))} (drift does not touch it). "
+        f"VFF and SFF both stay above it at: VLP-16 {_crossover(results, single, 'vlp16')}; "
+        f"HDL-64E {_crossover(results, single, 'hdl64')}. Beyond that an edge should not fuse: "
+        "`FusionSettings(pose_gate=(metres, degrees))` skips neighbours whose reported pose "
+        "sigma is worse.",
+        "",
+        "The same at AP@0.5 (a box may be off by more before it misses), all ranges; single "
+        f"vehicle VLP-16 {percent(single[1].get('vlp16/all', math.nan))}, HDL-64E "
+        f"{percent(single[1].get('hdl64/all', math.nan))}:",
+        "",
+        "| setting | " + " | ".join(f"{m} {li}" for m in MODES for li in ("vlp16", "hdl64")) + " |",
+        "|---|" + "---:|" * (2 * len(MODES)),
+    ]
+    for setting, by_mode in results.items():
+        cells = [
+            percent(by_mode[m][1].get(f"{li}/all", math.nan))
+            for m in MODES
+            for li in ("vlp16", "hdl64")
+        ]
+        lines.append(f"| {setting} | " + " | ".join(cells) + " |")
+    lines += [
         "",
         f"VFF with the default boundary tolerance ({FusionSettings().tol:g} m) and a wider one "
         f"({WIDE_TOL:g} m), all ranges:",
@@ -143,19 +183,21 @@ def main() -> None:
     ]
     for key, wide_ap in wide.items():
         cells = [
-            percent(by.get(f"{li}/all", math.nan))
+            percent(by[0].get(f"{li}/all", math.nan))
             for li in ("vlp16", "hdl64")
             for by in (results[key]["vff"], wide_ap)
         ]
         lines.append(f"| {key} | " + " | ".join(cells) + " |")
     write_results(
-        OUT,
+        args.out,
         {
             "machine": info,
             "weights_sha256": loaded.sha256,
-            "ap": results,
-            "single_vehicle": single,
-            "vff_wide_tol": {"tol_m": WIDE_TOL, "ap": wide},
+            "ap": {k: {m: ap[0] for m, ap in by.items()} for k, by in results.items()},
+            "ap50": {k: {m: ap[1] for m, ap in by.items()} for k, by in results.items()},
+            "single_vehicle": single[0],
+            "single_vehicle_ap50": single[1],
+            "vff_wide_tol": {"tol_m": WIDE_TOL, "ap": {k: ap[0] for k, ap in wide.items()}},
         },
         lines,
     )
@@ -172,14 +214,14 @@ def main() -> None:
             for li in ("vlp16", "hdl64"):
                 ax.plot(
                     xs,
-                    [100 * results[k][m].get(f"{li}/all", math.nan) for k in keys],
+                    [100 * results[k][m][0].get(f"{li}/all", math.nan) for k in keys],
                     marker="o",
                     label=f"{m} {li}",
                 )
         if ax is axes[0]:  # the drift sweep shares its samples with the single vehicle
             for k, li in enumerate(("vlp16", "hdl64")):
                 ax.axhline(
-                    100 * single.get(f"{li}/all", math.nan),
+                    100 * single[0].get(f"{li}/all", math.nan),
                     color=f"C{k}",
                     linestyle=":",
                     label=f"single vehicle {li}",
@@ -188,7 +230,7 @@ def main() -> None:
         ax.set_ylabel("AP@0.7 (%)")
         ax.grid(alpha=0.3)
         ax.legend()
-    fig.savefig(OUT.with_suffix(".png"), bbox_inches="tight")
+    fig.savefig(args.out.with_suffix(".png"), bbox_inches="tight")
 
 
 if __name__ == "__main__":

@@ -12,7 +12,7 @@ import statistics
 import time
 from pathlib import Path
 
-from fcooper.machine import machine_info, write_results
+from fcooper.machine import benchmark_options, machine_info, write_results
 from fcooper.sim import LIDARS, SCENARIOS, SimConfig, simulate_frames
 
 # --- configuration -------------------------------------------------------------------------
@@ -24,11 +24,16 @@ OUT = Path(__file__).parent / "results" / "sim_speed"
 
 
 def main() -> None:
+    args = benchmark_options(__doc__, OUT, frames=FRAMES, vehicles=VEHICLES)
     rows = []
     for lidar in LIDARS:
         for scenario in SCENARIOS:
             config = SimConfig(
-                scenario=scenario, vehicles=VEHICLES, frames=FRAMES, lidar=lidar, seed=SEED
+                scenario=scenario,
+                vehicles=args.vehicles,
+                frames=args.frames,
+                lidar=lidar,
+                seed=SEED,
             )
             steps = []
             points = []
@@ -38,7 +43,7 @@ def main() -> None:
                 steps.append(now - start)
                 start = now
                 points.append(sum(len(f.points) for f in frames.values()) / len(frames))
-            per_vehicle = statistics.median(steps[1:] or steps) / VEHICLES
+            per_vehicle = statistics.median(steps[1:] or steps) / args.vehicles
             rows.append(
                 {
                     "lidar": lidar,
@@ -51,8 +56,9 @@ def main() -> None:
     lines = [
         "# Simulator speed (median seconds per vehicle frame: world build + ray cast)",
         "",
-        f"Machine: {info['cpu']}, {info['cores']} cores (simulator uses one). Scene: {VEHICLES} "
-        f"vehicles, {FRAMES} captures, seed {SEED}. Target: a 64-beam frame well under 1 s.",
+        f"Machine: {info['cpu']}, {info['cores']} cores (simulator uses one). Scene: "
+        f"{args.vehicles} vehicles, {args.frames} captures, seed {SEED}. Target: a 64-beam frame "
+        "well under 1 s.",
         "",
         "| sensor | scenario | s / vehicle frame | points / frame |",
         "|---|---|---:|---:|",
@@ -62,7 +68,7 @@ def main() -> None:
         f"| {r['points_per_frame']:,.0f} |"
         for r in rows
     ]
-    write_results(OUT, {"machine": info, "rows": rows}, lines)
+    write_results(args.out, {"machine": info, "rows": rows}, lines)
 
 
 if __name__ == "__main__":

@@ -9,6 +9,7 @@ benchmarks/results/table1.{md,json} and table1_cdf.png. Run: ``python benchmarks
 from __future__ import annotations
 
 import math
+import sys
 from pathlib import Path
 
 import matplotlib
@@ -18,7 +19,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from fcooper.evaluate import APRow, frame_ap
-from fcooper.machine import write_results
+from fcooper.machine import benchmark_options, write_results
 from fcooper.report import percent, run_evaluation
 
 # --- configuration -------------------------------------------------------------------------
@@ -56,14 +57,15 @@ def _visibility(rows: list[APRow]) -> dict[tuple[str, str], tuple[int, float]]:
 
 
 def main() -> None:
+    args = benchmark_options(__doc__, OUT, weights=WEIGHTS, scenes=SCENES, frames=FRAMES, data=DATA)
     report = run_evaluation(
-        weights=WEIGHTS,
+        weights=args.weights,
         split=SPLIT,
         fusions=MODES,
-        scenes=SCENES,
-        frames=FRAMES,
-        data_root=DATA,
-        command="python benchmarks/table1.py",
+        scenes=args.scenes,
+        frames=args.frames,
+        data_root=args.data,
+        command=" ".join(["python", "benchmarks/table1.py", *sys.argv[1:]]),
     )
     index = {
         (m, r.scenario, r.lidar, r.range): r
@@ -79,7 +81,7 @@ def main() -> None:
         "",
         f"AP@0.7 (%), rotated BEV IoU, cooperative ground truth (cars with ≥ {meta['min_points']} "
         f"hits from any connected vehicle), near < 20 m / far. {meta['samples']} receiver "
-        f"samples per mode; weights `{WEIGHTS}` (sha256 `{meta['sha256'][:16]}`). "
+        f"samples per mode; weights `{args.weights}` (sha256 `{meta['sha256'][:16]}`). "
         f"Machine: {meta['machine']['cpu']}, {meta['machine']['cores']} cores.",
         "",
         "The last two columns say how much the scenes hide: cooperative ground-truth cars over all "
@@ -124,7 +126,7 @@ def main() -> None:
     ax.grid(alpha=0.3)
     ax.legend()
     ax.set_title("Fig. 10 analogue: per-frame AP improvement")
-    fig.savefig(OUT.with_name("table1_cdf.png"), bbox_inches="tight")
+    fig.savefig(args.out.with_name("table1_cdf.png"), bbox_inches="tight")
     lines += [
         "",
         "Per-frame AP@0.7 gain over the single vehicle (`table1_cdf.png`):",
@@ -141,7 +143,7 @@ def main() -> None:
             f"{k[0]}/{k[1]}": {"gt_cars": c, "seen_by_receiver": v} for k, (c, v) in seen.items()
         },
     }
-    write_results(OUT, payload, lines)
+    write_results(args.out, payload, lines)
 
 
 if __name__ == "__main__":

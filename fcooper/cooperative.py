@@ -10,7 +10,8 @@ This is what the edge runs per receiver (and what evaluation runs offline), pape
 
 Neighbours are aligned with the poses the vehicles *believe* (``Frame.pose``), as an edge
 would; those farther than ``comm_range`` or captured more than ``max_skew`` apart are skipped
-(DESIGN.md §6).
+(DESIGN.md §6), and so, with a pose gate set, is every neighbour when the receiver's or its own
+reported pose accuracy (``Frame.pose_noise`` sigmas) is worse than the gate.
 """
 
 from __future__ import annotations
@@ -40,12 +41,16 @@ class FusionSettings:
     channels:   SFF channels sent (None = all), as indices into the spatial map.
     comm_range: neighbours farther than this (metres, believed poses) are not fused.
     max_skew:   neighbours captured more than this many seconds apart are not fused.
+    pose_gate:  (metres, degrees) or None: a neighbour is not fused when its reported pose
+                sigma or the receiver's exceeds either; beyond a few decimetres or about a
+                degree, fusion is worse than the single vehicle (benchmarks/results/robustness.md).
     """
 
     tol: float = 0.1
     channels: tuple[int, ...] | None = None
     comm_range: float = 100.0
     max_skew: float = 0.05
+    pose_gate: tuple[float, float] | None = None
 
 
 class CooperativeDetector:
@@ -58,14 +63,22 @@ class CooperativeDetector:
     def neighbours(self, receiver: Frame, others: Sequence[Frame]) -> list[Frame]:
         """The frames of ``others`` that may be fused into ``receiver``'s."""
         s = self.settings
+        if not self._pose_trusted(receiver):
+            return []
         out = []
         for frame in others:
-            if frame.vehicle_id == receiver.vehicle_id:
+            if frame.vehicle_id == receiver.vehicle_id or not self._pose_trusted(frame):
                 continue
             distance = float(np.hypot(*(frame.pose[:2] - receiver.pose[:2])))
             if distance <= s.comm_range and abs(frame.t - receiver.t) <= s.max_skew:
                 out.append(frame)
         return out
+
+    def _pose_trusted(self, frame: Frame) -> bool:
+        gate, noise = self.settings.pose_gate, frame.pose_noise
+        if gate is None or noise is None:
+            return True
+        return noise.sigma_m <= gate[0] and noise.sigma_deg <= gate[1]
 
     @torch.no_grad()
     def detect(self, receiver: Frame, others: Sequence[Frame], mode: str) -> Detections:

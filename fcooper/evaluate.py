@@ -160,12 +160,15 @@ def eval_frames(
     return frames
 
 
-def overall_ap(frames: Sequence[EvalFrame], truth: str = "gt") -> dict[str, float]:
-    """AP@0.7 rotated BEV over every scenario, keyed ``"<lidar>/<range>"`` (range: all/near/far)."""
+def overall_ap(
+    frames: Sequence[EvalFrame], truth: str = "gt", threshold: float = 0.7
+) -> dict[str, float]:
+    """AP at IoU ``threshold`` (0.7 or 0.5), rotated BEV, over every scenario, keyed
+    ``"<lidar>/<range>"`` (range: all/near/far)."""
     return {
         f"{r.lidar}/{r.range}": r.ap
         for r in compute_ap_table(frames, [truth])
-        if r.scenario == "all" and r.iou == "bev" and r.threshold == 0.7
+        if r.scenario == "all" and r.iou == "bev" and r.threshold == threshold
     }
 
 

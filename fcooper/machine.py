@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import platform
@@ -13,7 +14,7 @@ from typing import Any
 
 import torch
 
-__all__ = ["machine_info", "median_ms", "write_results"]
+__all__ = ["benchmark_options", "machine_info", "median_ms", "write_results"]
 
 
 def _cpu_model() -> str:
@@ -65,3 +66,25 @@ def write_results(out: Path, payload: dict[str, Any], markdown: list[str]) -> li
     md.write_text("\n".join(markdown) + "\n")
     print("\n".join(markdown))
     return [js, md]
+
+
+def benchmark_options(doc: str | None, out: Path, **knobs: int | float | str | Path) -> Any:
+    """Parse a benchmark script's command line: ``--out`` (results path without suffix) and one
+    ``--<knob>`` per keyword, typed and defaulted by its value. The defaults are the full-size
+    run that writes benchmarks/results/; the smoke tests run the same script tiny. Returns an
+    ``argparse.Namespace`` (attributes named after the knobs, and ``out``)."""
+    parser = argparse.ArgumentParser(
+        description=doc, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument(
+        "--out", type=Path, default=out, help="results path without suffix (default: %(default)s)"
+    )
+    for name, default in knobs.items():
+        parser.add_argument(
+            f"--{name.replace('_', '-')}",
+            type=type(default),
+            default=default,
+            metavar=type(default).__name__.upper().replace("POSIX", ""),
+            help="default: %(default)s",
+        )
+    return parser.parse_args()

@@ -75,9 +75,10 @@ class VoxelSet:
 
     coords:     (V, 3) int64 ix, iy, iz in the grid.
     keys:       (V,) int64 linear keys, strictly increasing.
-    points:     (V, T, F) float32 x, y, z, r, x - mx, y - my, z - mz (metres, LiDAR frame),
-                then, if asked for, x - cx, y - cy, z - cz to the voxel centre (F = 7 or 10);
-                zero-padded beyond ``num_points``.
+    points:     (V, T, F) float32 x, y, z, r, x - mx, y - my, z - mz (metres, LiDAR frame;
+                x, y become x - cx, y - cy to the voxel centre without ``sensor_xy``), then,
+                if asked for, x - cx, y - cy, z - cz (F = 7 or 10); zero-padded beyond
+                ``num_points``.
     num_points: (V,) int64 points kept per voxel, 1..T.
     """
 
@@ -96,6 +97,7 @@ def voxelize(
     max_points: int,
     generator: torch.Generator | None = None,
     centre_offsets: bool = False,
+    sensor_xy: bool = True,
 ) -> VoxelSet:
     """Group ``points (N, 4)`` x, y, z, r (LiDAR frame, metres) into the voxels of ``grid``.
 
@@ -104,7 +106,11 @@ def voxelize(
     first T in input order are kept, which is deterministic). ``centre_offsets`` appends each
     point's offset to its voxel's centre (PointPillars' addition): without it a translation-
     invariant network cannot tell where inside a voxel the points lie, which bounds box
-    localisation by the voxel size. Returns tensors on the input's device.
+    localisation by the voxel size. ``sensor_xy=False`` replaces the absolute x, y by the offsets
+    to the voxel centre, so that a voxel's input (and feature) depends on the points inside it
+    and not on where the sensor stands: VFF moves a sender's voxel features into the receiver's
+    grid, where the sender's absolute coordinates describe the wrong place. Returns tensors on
+    the input's device.
     """
     if points.ndim != 2 or points.shape[1] < 4:
         raise ValueError(f"points must be (N, 4) x, y, z, r; got {tuple(points.shape)}")
@@ -139,10 +145,12 @@ def voxelize(
     mean = buf[:, :, :3].sum(dim=1) / num_points[:, None].float()  # (V, 3) over kept points
     mask = (torch.arange(max_points, device=device)[None, :] < num_points[:, None])[..., None]
     offsets = (buf[:, :, :3] - mean[:, None, :]) * mask
-    parts = [buf, offsets]  # (V, T, 4), (V, T, 3)
     coords = grid.coords(unique_keys)
+    to_centre = (buf[:, :, :3] - grid.centres(coords)[:, None, :]) * mask  # (V, T, 3)
+    # (V, T, 4) x, y, z, r (or x - cx, y - cy, z, r), then (V, T, 3) offsets to the mean
+    parts = [buf if sensor_xy else torch.cat([to_centre[:, :, :2], buf[:, :, 2:]], 2), offsets]
     if centre_offsets:
-        parts.append((buf[:, :, :3] - grid.centres(coords)[:, None, :]) * mask)
+        parts.append(to_centre)
     return VoxelSet(
         coords=coords, keys=unique_keys, points=torch.cat(parts, dim=2), num_points=num_points
     )

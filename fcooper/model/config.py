@@ -66,6 +66,9 @@ class DetectorConfig:
     # Append each point's offset to its voxel centre to the VFE input (PointPillars); the
     # paper's VoxelNet input has only the offsets to the voxel mean.
     centre_offsets: bool = False
+    # Feed the VFE the points' x, y in the sensor frame (VoxelNet); False puts the offsets to the
+    # voxel centre in their place, so that a voxel feature does not say where its sender stood.
+    sensor_xy: bool = True
     # Zero the spatial map wherever the BEV column holds no voxel, so that the map is as sparse
     # as the cloud (BatchNorm's shift would otherwise give empty cells a constant non-zero
     # vector) and "missing = 0" holds for SFF (DESIGN.md §6).

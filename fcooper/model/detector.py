@@ -76,7 +76,12 @@ class Detector(nn.Module):
         """points: (N, 4) x, y, z, r, LiDAR frame -> the non-empty voxels of the grid."""
         cfg = self.config
         return voxelize(
-            points.to(self.device), cfg.grid, cfg.max_points, generator, cfg.centre_offsets
+            points.to(self.device),
+            cfg.grid,
+            cfg.max_points,
+            generator,
+            cfg.centre_offsets,
+            cfg.sensor_xy,
         )
 
     def voxel_features(self, voxels: VoxelSet) -> VoxelFeatures:

@@ -10,7 +10,7 @@ import torch
 
 from fcooper.cooperative import FUSION_MODES, CooperativeDetector, FusionSettings
 from fcooper.errors import ConfigError
-from fcooper.frames import Frame
+from fcooper.frames import Frame, PoseNoise
 from fcooper.model import Detector, get_preset
 
 
@@ -60,6 +60,30 @@ def test_neighbour_selection_by_range_and_skew() -> None:
         _frame("late", 10.0, t=0.2),
     ]
     assert [f.vehicle_id for f in coop.neighbours(me, others)] == ["near"]
+
+
+def test_pose_gate_skips_neighbours_whose_pose_is_not_trusted() -> None:
+    def noisy(vid: str, sigma_m: float, sigma_deg: float) -> Frame:
+        f = _frame(vid, 10.0)
+        return replace(f, pose_noise=PoseNoise(sigma_m, sigma_deg, f.pose))
+
+    gated = CooperativeDetector(Detector(get_preset("tiny")), FusionSettings(pose_gate=(0.3, 1.0)))
+    me = _frame("car0", 0.0)
+    others = [
+        noisy("good", 0.1, 0.5),
+        noisy("gps", 0.5, 0.5),
+        noisy("imu", 0.1, 2.0),
+        _frame("x", 5),
+    ]
+    assert [f.vehicle_id for f in gated.neighbours(me, others)] == ["good", "x"]
+    assert [f.vehicle_id for f in CooperativeDetector(gated.detector).neighbours(me, others)] == [
+        "good",
+        "gps",
+        "imu",
+        "x",
+    ]
+    lost = replace(me, pose_noise=PoseNoise(1.0, 0.0, me.pose))  # the receiver itself is lost
+    assert gated.neighbours(lost, others) == []
 
 
 def test_unknown_mode(coop: CooperativeDetector) -> None:

@@ -80,3 +80,16 @@ def test_centre_offsets_locate_points_inside_their_voxel() -> None:
     torch.testing.assert_close(v.points[0, :2, 7:], pts[:2, :3] - centres[0])
     torch.testing.assert_close(v.points[1, 0, 7:], torch.tensor([0.4, -0.4, 0.0]))
     assert torch.all(v.points[0, 2:] == 0) and torch.all(v.points[1, 1:] == 0)  # padding
+
+
+def test_voxel_input_without_sensor_xy_is_the_same_wherever_the_sensor_stands() -> None:
+    pts = torch.tensor([[0.2, -1.8, -0.9, 0.1], [0.6, -1.4, -0.5, 0.3], [3.9, 1.1, 0.5, 0.9]])
+    plain = voxelize(pts, GRID, max_points=4)
+    v = voxelize(pts, GRID, max_points=4, sensor_xy=False)
+    centres = torch.tensor([[0.5, -1.5], [3.5, 1.5]])
+    torch.testing.assert_close(v.points[0, :2, :2], pts[:2, :2] - centres[0])
+    torch.testing.assert_close(v.points[..., 2:], plain.points[..., 2:])  # z, r, mean offsets
+    # The first voxel seen from a sensor standing two voxels away: same input, other voxel.
+    moved = voxelize(pts[:2] + torch.tensor([2.0, 1.0, 0.0, 0.0]), GRID, 4, sensor_xy=False)
+    torch.testing.assert_close(moved.points, v.points[:1])
+    torch.testing.assert_close(moved.coords, v.coords[:1] + torch.tensor([2, 1, 0]))
