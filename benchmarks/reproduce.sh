@@ -29,7 +29,7 @@ step() {  # step NAME COMMAND...: run one step, its output into $LOGS/NAME.log
 }
 
 # The test scenes both streams read, simulated once up front so they never race.
-step baseline fcooper evaluate --weights fcooper/weights/lite.pt --split test --fusion none \
+step baseline "$PY" -m fcooper evaluate --weights fcooper/weights/lite.pt --split test --fusion none \
     --out benchmarks/results/baseline
 
 accuracy() {

@@ -28,6 +28,20 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
 )
 console = Console(soft_wrap=True)
+
+ThreadsOption = Annotated[
+    int | None,
+    typer.Option(help="torch CPU threads (default: all cores; 1 if another job holds a core)."),
+]
+
+
+def _set_threads(threads: int | None) -> None:
+    if threads:
+        import torch
+
+        torch.set_num_threads(threads)
+
+
 err_console = Console(stderr=True, soft_wrap=True)
 
 
@@ -190,18 +204,14 @@ def train(
     data_root: Annotated[
         Path | None, typer.Option(help="Cache of simulated scenes (default OUT/data).")
     ] = None,
-    threads: Annotated[
-        int | None, typer.Option(help="torch CPU threads (default: all cores).")
-    ] = None,
+    threads: ThreadsOption = None,
 ) -> None:
     """Train the detector on simulated scenes (simulated first, from the train seeds)."""
-    import torch
 
     from fcooper.train import TrainConfig
     from fcooper.train import train as run_training
 
-    if threads:
-        torch.set_num_threads(threads)
+    _set_threads(threads)
     config = TrainConfig(
         out=out,
         preset=preset,
@@ -260,10 +270,12 @@ def evaluate(
     min_points: Annotated[
         int | None, typer.Option(help="Hits for a car to be ground truth.")
     ] = None,
+    threads: ThreadsOption = None,
 ) -> None:
     """AP@0.7 / @0.5 (BEV and 3D), near/far, per scenario and sensor (DESIGN.md §10)."""
     from fcooper.report import run_evaluation
 
+    _set_threads(threads)
     with _progress() as progress:
         task = progress.add_task(f"evaluate {split}", total=None)
 
@@ -297,6 +309,7 @@ def rank_channels_command(
     data_root: Annotated[Path, typer.Option(help="Where simulated scenes are cached.")] = Path(
         "runs/data"
     ),
+    threads: ThreadsOption = None,
 ) -> None:
     """Rank the spatial channels by their effect on the detection loss (val split)."""
     from fcooper.channels import rank_channels
@@ -305,6 +318,7 @@ def rank_channels_command(
     from fcooper.model.weights import load_detector, update_manifest
     from fcooper.samples import GroundTruth
 
+    _set_threads(threads)
     loaded = load_detector(weights)
     samples = scene_set(
         "val",

@@ -18,6 +18,7 @@ import numpy as np
 import numpy.typing as npt
 
 from fcooper.cooperative import FUSION_MODES, CooperativeDetector
+from fcooper.geometry import bev_iou, wrap_angle
 from fcooper.metrics import IOU_FUNCTIONS, average_precision, match_frame
 from fcooper.model import Detector
 from fcooper.samples import Sample
@@ -31,6 +32,7 @@ __all__ = [
     "detect_sample",
     "eval_frames",
     "frame_ap",
+    "localisation_errors",
     "overall_ap",
     "quick_ap",
 ]
@@ -197,3 +199,57 @@ def frame_ap(frame: EvalFrame, truth: str, iou: str = "bev", threshold: float = 
     m = match_frame(frame.boxes, frame.scores, gt, threshold, IOU_FUNCTIONS[iou], ignore)
     keep = ~m.ignored
     return average_precision(m.scores[keep], m.tp[keep], len(gt))
+
+
+def _share_iou70(det: Array, gt: Array, exact: list[int]) -> float:
+    """Share of the pairs ``det[i], gt[i]`` at BEV IoU >= 0.7 once ``exact`` columns are true."""
+    boxes = det.copy()
+    boxes[:, exact] = gt[:, exact]
+    iou = [bev_iou(a[None], b[None])[0, 0] for a, b in zip(boxes, gt, strict=True)]
+    return float(np.mean(np.array(iou) >= 0.7))
+
+
+def localisation_errors(frames: Sequence[EvalFrame], truth: str) -> dict[str, dict[str, float]]:
+    """Where AP@0.7 goes, per sensor: how far the detections matched at BEV IoU 0.5 are off.
+
+    For every such (detection, car) pair: median absolute error of the centre along and across
+    the car's heading, of length, width, height (m) and yaw (deg, modulo 180); the share that
+    also reaches BEV IoU 0.7; and that share again with the centre, the size or the yaw
+    replaced by the truth's, which says which error keeps the others out. Keyed by lidar, then
+    by ``pairs``, ``along_m``, ..., ``iou70``, ``iou70_exact_centre``, ``iou70_exact_size``,
+    ``iou70_exact_yaw``.
+    """
+    pairs: dict[str, list[tuple[Array, Array]]] = defaultdict(list)
+    for f in frames:
+        gt, _ = f.truths[truth]
+        m = match_frame(f.boxes, f.scores, gt, 0.5, IOU_FUNCTIONS["bev"])
+        ordered = f.boxes[np.argsort(-f.scores, kind="stable")]
+        for i in np.flatnonzero(m.tp):
+            pairs[f.lidar].append((ordered[i], gt[m.matched[i]]))
+    out: dict[str, dict[str, float]] = {}
+    for lidar, group in sorted(pairs.items()):
+        det = np.array([d for d, _ in group], dtype=np.float64)
+        gt = np.array([g for _, g in group], dtype=np.float64)
+        cos, sin = np.cos(gt[:, 6]), np.sin(gt[:, 6])
+        dx, dy = det[:, 0] - gt[:, 0], det[:, 1] - gt[:, 1]
+        yaw = np.degrees(np.abs(wrap_angle(2 * (det[:, 6] - gt[:, 6])) / 2))
+
+        errors = {
+            "along_m": cos * dx + sin * dy,
+            "across_m": -sin * dx + cos * dy,
+            "length_m": det[:, 3] - gt[:, 3],
+            "width_m": det[:, 4] - gt[:, 4],
+            "height_m": det[:, 5] - gt[:, 5],
+            "yaw_deg": yaw,
+        }
+        out[lidar] = {"pairs": float(len(group))}
+        out[lidar].update({k: float(np.median(np.abs(v))) for k, v in errors.items()})
+        out[lidar].update(
+            {
+                "iou70": _share_iou70(det, gt, []),
+                "iou70_exact_centre": _share_iou70(det, gt, [0, 1]),
+                "iou70_exact_size": _share_iou70(det, gt, [3, 4]),
+                "iou70_exact_yaw": _share_iou70(det, gt, [6]),
+            }
+        )
+    return out

@@ -12,7 +12,13 @@ from typing import Any
 from fcooper.cooperative import FUSION_MODES, CooperativeDetector
 from fcooper.datasets import DataSpec, scene_set
 from fcooper.errors import ConfigError
-from fcooper.evaluate import APRow, EvalFrame, compute_ap_table, detect_sample
+from fcooper.evaluate import (
+    APRow,
+    EvalFrame,
+    compute_ap_table,
+    detect_sample,
+    localisation_errors,
+)
 from fcooper.inspection import DEFAULT_MIN_POINTS
 from fcooper.machine import machine_info
 from fcooper.model.weights import load_detector
@@ -30,6 +36,7 @@ class EvalReport:
     rows: dict[str, list[APRow]]  # fusion mode -> rows
     meta: dict[str, Any]
     frames: dict[str, list[EvalFrame]]  # fusion mode -> per-sample results (not serialised)
+    localisation: dict[str, dict[str, dict[str, float]]]  # mode -> lidar -> localisation_errors
 
     @property
     def markdown(self) -> str:
@@ -53,7 +60,26 @@ class EvalReport:
             "`own`: cars with ≥ min_points hits from the receiver itself; `coop`: from any "
             "connected vehicle (DESIGN.md §10). Share seen = own ground truth / coop ground truth.",
             "",
+            "## Where AP@0.7 goes: localisation errors",
+            "",
+            "Detections matched to a cooperative ground-truth car at BEV IoU 0.5: median absolute "
+            "error along / across the car's heading, of length, width (m) and yaw (deg); the "
+            "share of them that also reach IoU 0.7, and that share if the centre, the size or "
+            "the yaw were exact.",
+            "",
+            "| fusion | sensor | pairs | along | across | length | width | yaw | IoU ≥ 0.7 "
+            "| exact centre | exact size | exact yaw |",
+            "|---|---|" + "---:|" * 10,
         ]
+        for fusion, by_lidar in self.localisation.items():
+            for lidar, e in by_lidar.items():
+                lines.append(
+                    f"| {fusion} | {lidar} | {e['pairs']:.0f} | {e['along_m']:.2f} | "
+                    f"{e['across_m']:.2f} | {e['length_m']:.2f} | {e['width_m']:.2f} | "
+                    f"{e['yaw_deg']:.1f} | {e['iou70']:.0%} | {e['iou70_exact_centre']:.0%} | "
+                    f"{e['iou70_exact_size']:.0%} | {e['iou70_exact_yaw']:.0%} |"
+                )
+        lines.append("")
         return "\n".join(lines)
 
     def write(self, out: Path) -> list[Path]:
@@ -63,6 +89,7 @@ class EvalReport:
         payload = {
             "meta": self.meta,
             "rows": {k: [_row_json(r) for r in v] for k, v in self.rows.items()},
+            "localisation": self.localisation,
         }
         js.write_text(json.dumps(payload, indent=1) + "\n")
         return [md, js]
@@ -164,4 +191,8 @@ def run_evaluation(
         "machine": machine_info(),
         "command": command,
     }
-    return EvalReport(rows, meta, frames_by_mode)
+    localisation = {
+        mode: localisation_errors(f, GroundTruth.COOPERATIVE.value)
+        for mode, f in frames_by_mode.items()
+    }
+    return EvalReport(rows, meta, frames_by_mode, localisation)
