@@ -1,7 +1,10 @@
 """Saving and loading detector weights with their manifest (DESIGN.md §5).
 
-A weights file ``NAME.pt`` holds ``{"preset": str, "state_dict": {name: tensor}}`` and nothing
-else, so it loads with ``torch.load(weights_only=True)``: no pickled code runs. Beside it,
+A weights file ``NAME.pt`` holds ``{"preset": str, "config": str, "state_dict": {name: tensor}}``
+and nothing else, so it loads with ``torch.load(weights_only=True)``: no pickled code runs.
+``config`` is the preset's full definition as JSON: a preset whose definition changed since the
+file was written (same tensor shapes, other meaning, e.g. another VFE input) is refused rather
+than loaded into the wrong model; files written before the field existed load unchecked. Beside it,
 ``NAME.json`` is the manifest: preset, the file's SHA-256 (the *model hash* the wire format and
 the edge check, the paper's "same model" assumption), and whatever the producer records —
 command, seeds, metrics.
@@ -11,18 +14,19 @@ from __future__ import annotations
 
 import hashlib
 import json
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
 import torch
 
 from fcooper.errors import WeightsError
-from fcooper.model.config import get_preset
+from fcooper.model.config import DetectorConfig, get_preset
 from fcooper.model.detector import Detector
 
 __all__ = [
     "LoadedWeights",
+    "config_record",
     "file_sha256",
     "load_detector",
     "manifest_path",
@@ -52,12 +56,32 @@ def _write_manifest(path: Path, manifest: dict[str, Any]) -> None:
     tmp.replace(path)
 
 
+def config_record(config: DetectorConfig) -> str:
+    """A preset's full definition as canonical JSON (what a weights file's ``config`` holds)."""
+    return json.dumps(asdict(config), sort_keys=True)
+
+
+def _config_changes(saved: str, current: DetectorConfig) -> list[str]:
+    """Fields of ``current`` that differ from the ``saved`` record (empty when they agree)."""
+    try:
+        old = json.loads(saved)
+    except (TypeError, json.JSONDecodeError):
+        return ["config (unreadable)"]
+    new = json.loads(config_record(current))
+    return sorted(k for k in old.keys() | new.keys() if old.get(k) != new.get(k))
+
+
 def save_weights(detector: Detector, path: Path, manifest: dict[str, Any]) -> dict[str, Any]:
     """Write ``path`` and its manifest; returns the manifest as written (with hash and preset)."""
     path.parent.mkdir(parents=True, exist_ok=True)
     state = {k: v.detach().cpu().contiguous() for k, v in detector.state_dict().items()}
     tmp = path.with_name(f".{path.name}.tmp")
-    torch.save({"preset": detector.config.name, "state_dict": state}, tmp)
+    blob = {
+        "preset": detector.config.name,
+        "config": config_record(detector.config),
+        "state_dict": state,
+    }
+    torch.save(blob, tmp)
     tmp.replace(path)
     full = {
         "preset": detector.config.name,
@@ -98,9 +122,14 @@ def load_detector(path: Path | str, device: str | torch.device = "cpu") -> Loade
         raise WeightsError(
             f"{p}: not a readable weights file ({exc.__class__.__name__}: {exc})"
         ) from exc
-    if not isinstance(blob, dict) or set(blob) != {"preset", "state_dict"}:
-        raise WeightsError(f"{p}: expected a dict with 'preset' and 'state_dict'")
+    if not isinstance(blob, dict) or set(blob) - {"config"} != {"preset", "state_dict"}:
+        raise WeightsError(f"{p}: expected a dict with 'preset', 'config' and 'state_dict'")
     detector = Detector(get_preset(str(blob["preset"])))
+    if "config" in blob and (changed := _config_changes(blob["config"], detector.config)):
+        raise WeightsError(
+            f"{p}: written for another definition of preset {detector.config.name!r} "
+            f"(changed: {', '.join(changed)}); retrain or check out the code it came from"
+        )
     expected = detector.state_dict()
     got = blob["state_dict"]
     missing = sorted(set(expected) - set(got))

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -50,3 +51,16 @@ def test_stale_manifest_is_rejected(tmp_path: Path) -> None:
     path.with_suffix(".json").write_text(json.dumps(manifest))
     with pytest.raises(WeightsError, match="does not match"):
         load_detector(path)
+
+
+def test_a_changed_preset_definition_is_refused(tmp_path: Path) -> None:
+    # Same tensor shapes, other meaning: trained with the VFE's x, y replaced by centre offsets.
+    other = Detector(replace(get_preset("tiny"), sensor_xy=False, score_threshold=0.5))
+    path = tmp_path / "tiny.pt"
+    save_weights(other, path, {})
+    with pytest.raises(WeightsError, match=r"tiny\.pt: .*changed: score_threshold, sensor_xy"):
+        load_detector(path)
+    # A file from before the config record loads unchecked.
+    legacy = tmp_path / "legacy.pt"
+    torch.save({"preset": "tiny", "state_dict": other.state_dict()}, legacy)
+    assert load_detector(legacy).detector.config == get_preset("tiny")
