@@ -1,8 +1,11 @@
 """Robustness of VFF and SFF to GPS/IMU drift and to capture-time skew (paper §4.6).
 
-Drift: the test scenes are re-simulated with Gaussian pose noise (the believed poses change, the
-points and the truth do not), and fusion aligns neighbours with the noisy poses. Skew: scenes
-are simulated at 20 Hz with moving traffic and each receiver capture is fused with its
+Drift: the test scenes are re-simulated with Gaussian pose noise on every vehicle, receiver
+included (the believed poses change, the points and the truth do not), and fusion aligns
+neighbours with the noisy poses. The paper's own test (§4.6) moves one car's GPS reading by a
+fixed 0.1 m; the "sender offset" rows do that: every neighbour's believed pose is moved by
+exactly the given distance (random direction) and yaw (random sign), the receiver's is exact.
+Skew: scenes are simulated at 20 Hz with moving traffic and each receiver capture is fused with its
 neighbours' captures 0 / 50 / 100 / 200 ms earlier, as a late upload would arrive at the edge.
 AP@0.7 (and AP@0.5 for the all-range summary) rotated BEV IoU, cooperative ground truth.
 Writes benchmarks/results/robustness.{md,json} and robustness.png.
@@ -16,6 +19,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import matplotlib
+import numpy as np
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
@@ -46,6 +50,7 @@ DRIFT = (
     (0.0, 2.0),
     (0.1, 0.5),
 )  # (metres, degrees)
+SENDER_OFFSET = ((0.1, 0.0), (0.0, 0.5), (0.1, 0.5))  # (metres, degrees), the paper's test
 WIDE_TOL = 0.25  # VFF boundary tolerance (m) tried against drift, beside the default
 WIDE_TOL_ROWS = ((0.0, 0.0), (0.1, 0.0), (0.0, 0.5), (0.1, 0.5))
 SKEW_HZ = 20.0
@@ -73,6 +78,23 @@ def _crossover(results: dict[str, dict[str, APs]], single: APs, lidar: str) -> s
         and all(by[m][0].get(f"{lidar}/all", math.nan) > floor for m in MODES)
     ]
     return ", ".join(keep) or "none"
+
+
+def _offset_senders(samples: list[Sample], metres: float, degrees: float) -> list[Sample]:
+    """``samples`` with every neighbour's believed pose moved by exactly ``metres`` in a random
+    horizontal direction and turned by ``degrees`` with a random sign (seeded)."""
+    rng = np.random.default_rng(0)
+    out = []
+    for s in samples:
+        moved = []
+        for frame in s.neighbours:
+            heading = rng.uniform(0.0, 2.0 * np.pi)
+            pose = frame.pose.copy()
+            pose[:2] += metres * np.array([np.cos(heading), np.sin(heading)])
+            pose[5] += np.radians(degrees) * rng.choice([-1.0, 1.0])
+            moved.append(replace(frame, pose=pose))
+        out.append(replace(s, neighbours=tuple(moved)))
+    return out
 
 
 def _skewed(spec: DataSpec, steps: int, grid: VoxelGrid) -> list[Sample]:
@@ -108,6 +130,7 @@ def main() -> None:
     coop = CooperativeDetector(loaded.detector)
     wide_coop = CooperativeDetector(loaded.detector, FusionSettings(tol=WIDE_TOL))
     single: APs = ({}, {})
+    exact: list[Sample] = []  # the drift-free samples
     for metres, degrees in DRIFT:
         spec = DataSpec(
             args.data, args.scenes, args.frames, pose_noise_m=metres, pose_noise_deg=degrees
@@ -117,9 +140,15 @@ def main() -> None:
         results[key] = {m: _ap(coop, samples, m) for m in MODES}
         if (metres, degrees) == (0.0, 0.0):
             single = _ap(coop, samples, "none")  # the floor fusion must stay above
+            exact = samples
         if (metres, degrees) in WIDE_TOL_ROWS:
             wide[key] = _ap(wide_coop, samples, "vff")
         print(metres, degrees, {m: ap[0] for m, ap in results[key].items()}, flush=True)
+    for metres, degrees in SENDER_OFFSET:
+        moved = _offset_senders(exact, metres, degrees)
+        key = f"sender offset {metres:g} m {degrees:g} deg"
+        results[key] = {m: _ap(coop, moved, m) for m in MODES}
+        print(key, {m: ap[0] for m, ap in results[key].items()}, flush=True)
     skew_spec = DataSpec(args.data, args.scenes, args.frames + max(SKEW_STEPS), rate_hz=SKEW_HZ)
     lenient = CooperativeDetector(loaded.detector, FusionSettings(max_skew=1.0))
     for steps in SKEW_STEPS:
@@ -137,6 +166,12 @@ def main() -> None:
         "",
         f"AP@0.7 (%), rotated BEV IoU, cooperative truth, test split ({args.scenes} scenes per "
         f"scenario and sensor). Weights sha256 `{loaded.sha256[:16]}`. Machine: {info['cpu']}.",
+        "",
+        "`drift`: Gaussian GPS (per axis) / IMU (per angle) error with this sigma on every "
+        "vehicle, the receiver included, so the error between two cars is about 1.4x sigma. "
+        "`sender offset`: the paper's §4.6 test, every neighbour's believed position moved by "
+        "exactly this distance (and yaw by this angle), the receiver's exact. `skew`: the "
+        "neighbours' captures this much older than the receiver's, traffic moving.",
         "",
         "| setting | " + " | ".join(cols) + " |",
         "|---|" + "---:|" * len(cols),

@@ -63,7 +63,8 @@ def test_table1(tmp_path: Path, data: Path) -> None:
 @pytest.mark.slow
 def test_robustness(tmp_path: Path, data: Path) -> None:
     out = _bench("robustness", tmp_path, *TINY, "--data", str(data))
-    assert "drift 0.1 m 0.5 deg" in out["ap"] and "skew 200 ms" in out["ap"]
+    for setting in ("drift 0.1 m 0.5 deg", "sender offset 0.1 m 0 deg", "skew 200 ms"):
+        assert setting in out["ap"]
     assert out["ap"].keys() == out["ap50"].keys()
     for setting, by_mode in out["ap50"].items():
         for mode, ap50 in by_mode.items():  # a looser IoU never lowers AP
