@@ -28,6 +28,7 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
 )
 console = Console(soft_wrap=True)
+err_console = Console(stderr=True, soft_wrap=True)
 
 ThreadsOption = Annotated[
     int | None,
@@ -40,9 +41,6 @@ def _set_threads(threads: int | None) -> None:
         import torch
 
         torch.set_num_threads(threads)
-
-
-err_console = Console(stderr=True, soft_wrap=True)
 
 
 @app.command()

@@ -4,7 +4,8 @@ A weights file ``NAME.pt`` holds ``{"preset": str, "config": str, "state_dict": 
 and nothing else, so it loads with ``torch.load(weights_only=True)``: no pickled code runs.
 ``config`` is the preset's full definition as JSON: a preset whose definition changed since the
 file was written (same tensor shapes, other meaning, e.g. another VFE input) is refused rather
-than loaded into the wrong model; files written before the field existed load unchecked. Beside it,
+than loaded into the wrong model (post-processing thresholds may change); files written before
+the field existed load unchecked. Beside it,
 ``NAME.json`` is the manifest: preset, the file's SHA-256 (the *model hash* the wire format and
 the edge check, the paper's "same model" assumption), and whatever the producer records —
 command, seeds, metrics.
@@ -61,14 +62,19 @@ def config_record(config: DetectorConfig) -> str:
     return json.dumps(asdict(config), sort_keys=True)
 
 
+# Post-processing knobs: changing them does not change what the weights compute.
+_POST_PROCESSING = frozenset({"score_threshold", "nms_iou", "max_detections"})
+
+
 def _config_changes(saved: str, current: DetectorConfig) -> list[str]:
-    """Fields of ``current`` that differ from the ``saved`` record (empty when they agree)."""
+    """Fields of ``current`` that differ from the ``saved`` record, post-processing aside."""
     try:
         old = json.loads(saved)
     except (TypeError, json.JSONDecodeError):
         return ["config (unreadable)"]
     new = json.loads(config_record(current))
-    return sorted(k for k in old.keys() | new.keys() if old.get(k) != new.get(k))
+    keys = (old.keys() | new.keys()) - _POST_PROCESSING
+    return sorted(k for k in keys if old.get(k) != new.get(k))
 
 
 def save_weights(detector: Detector, path: Path, manifest: dict[str, Any]) -> dict[str, Any]:

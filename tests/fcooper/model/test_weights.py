@@ -55,11 +55,14 @@ def test_stale_manifest_is_rejected(tmp_path: Path) -> None:
 
 def test_a_changed_preset_definition_is_refused(tmp_path: Path) -> None:
     # Same tensor shapes, other meaning: trained with the VFE's x, y replaced by centre offsets.
-    other = Detector(replace(get_preset("tiny"), sensor_xy=False, score_threshold=0.5))
+    other = Detector(replace(get_preset("tiny"), sensor_xy=False, max_points=4))
     path = tmp_path / "tiny.pt"
     save_weights(other, path, {})
-    with pytest.raises(WeightsError, match=r"tiny\.pt: .*changed: score_threshold, sensor_xy"):
+    with pytest.raises(WeightsError, match=r"tiny\.pt: .*changed: max_points, sensor_xy"):
         load_detector(path)
+    # Post-processing thresholds are not part of what the weights compute.
+    save_weights(Detector(replace(get_preset("tiny"), score_threshold=0.5)), path, {})
+    assert load_detector(path).detector.config.score_threshold == get_preset("tiny").score_threshold
     # A file from before the config record loads unchecked.
     legacy = tmp_path / "legacy.pt"
     torch.save({"preset": "tiny", "state_dict": other.state_dict()}, legacy)
