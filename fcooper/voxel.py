@@ -146,11 +146,13 @@ def voxelize(
     mask = (torch.arange(max_points, device=device)[None, :] < num_points[:, None])[..., None]
     offsets = (buf[:, :, :3] - mean[:, None, :]) * mask
     coords = grid.coords(unique_keys)
-    to_centre = (buf[:, :, :3] - grid.centres(coords)[:, None, :]) * mask  # (V, T, 3)
-    # (V, T, 4) x, y, z, r (or x - cx, y - cy, z, r), then (V, T, 3) offsets to the mean
-    parts = [buf if sensor_xy else torch.cat([to_centre[:, :, :2], buf[:, :, 2:]], 2), offsets]
-    if centre_offsets:
-        parts.append(to_centre)
+    parts = [buf, offsets]  # (V, T, 4) x, y, z, r; (V, T, 3) offsets to the mean
+    if centre_offsets or not sensor_xy:
+        to_centre = (buf[:, :, :3] - grid.centres(coords)[:, None, :]) * mask  # (V, T, 3)
+        if not sensor_xy:
+            parts[0] = torch.cat([to_centre[:, :, :2], buf[:, :, 2:]], dim=2)
+        if centre_offsets:
+            parts.append(to_centre)
     return VoxelSet(
         coords=coords, keys=unique_keys, points=torch.cat(parts, dim=2), num_points=num_points
     )
