@@ -42,8 +42,8 @@ class FusionSettings:
     comm_range: neighbours farther than this (metres, believed poses) are not fused.
     max_skew:   neighbours captured more than this many seconds apart are not fused.
     pose_gate:  (metres, degrees) or None: a neighbour is not fused when its reported pose
-                sigma or the receiver's exceeds either; beyond a few decimetres or about a
-                degree, fusion is worse than the single vehicle (benchmarks/results/robustness.md).
+                sigma or the receiver's exceeds either; beyond 0.2-0.5 m or 0.5-1 degree
+                (by sensor), fusion is worse than the single vehicle (robustness.md).
     """
 
     tol: float = 0.1
