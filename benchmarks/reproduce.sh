@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # Regenerate every table and plot in benchmarks/results/ from the shipped weights.
 #
-#   bash benchmarks/reproduce.sh     # in the project's venv; ~20 min on 2 CPU cores, 14 once the
-#                                    # test scenes are simulated
+#   bash benchmarks/reproduce.sh     # in the project's venv; 15 min on 2 CPU cores from a
+#                                    # clean clone (test scenes simulated included)
 #
 # The accuracy and payload benchmarks run as two streams side by side, one torch thread each
 # (two OpenMP threads per process on a 2-core box made steps 10-20x slower); the timing
