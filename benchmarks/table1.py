@@ -126,10 +126,10 @@ def main() -> None:
     ax.grid(alpha=0.3)
     ax.legend()
     ax.set_title("Fig. 10 analogue: per-frame AP improvement")
-    fig.savefig(args.out.with_name("table1_cdf.png"), bbox_inches="tight")
+    fig.savefig(args.out.with_name(f"{args.out.name}_cdf.png"), bbox_inches="tight")
     lines += [
         "",
-        "Per-frame AP@0.7 gain over the single vehicle (`table1_cdf.png`):",
+        f"Per-frame AP@0.7 gain over the single vehicle (`{args.out.name}_cdf.png`):",
         "",
         "| mode | median gain (points) | frames improved |",
         "|---|---:|---:|",
