@@ -15,7 +15,7 @@ from fcooper.channels import channel_range, top_k
 from fcooper.cooperative import CooperativeDetector, FusionSettings
 from fcooper.datasets import DataSpec, scene_set
 from fcooper.evaluate import eval_frames, overall_ap
-from fcooper.machine import benchmark_options, machine_info, write_results
+from fcooper.machine import benchmark_options, machine_info, run_benchmark, write_results
 from fcooper.model.weights import load_detector
 from fcooper.report import percent
 from fcooper.samples import GroundTruth
@@ -90,4 +90,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_benchmark(main)

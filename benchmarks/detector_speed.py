@@ -15,7 +15,7 @@ from pathlib import Path
 
 import torch
 
-from fcooper.machine import benchmark_options, machine_info, median_ms, write_results
+from fcooper.machine import benchmark_options, machine_info, median_ms, run_benchmark, write_results
 from fcooper.model import Detector, get_preset
 from fcooper.sim import SimConfig, simulate_frames
 
@@ -86,4 +86,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_benchmark(main)

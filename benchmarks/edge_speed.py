@@ -14,7 +14,7 @@ import torch
 
 from fcooper.fusion import sff, vff
 from fcooper.geometry import pose_to_matrix, relative_transform
-from fcooper.machine import benchmark_options, machine_info, median_ms, write_results
+from fcooper.machine import benchmark_options, machine_info, median_ms, run_benchmark, write_results
 from fcooper.model import Detector, get_preset
 from fcooper.model.weights import load_detector
 from fcooper.sim import SimConfig, simulate_frames
@@ -95,4 +95,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_benchmark(main)

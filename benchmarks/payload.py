@@ -40,7 +40,7 @@ from fcooper.datasets import DataSpec, scene_set
 from fcooper.evaluate import EvalFrame, overall_ap
 from fcooper.fusion import late_boxes, raw_points, sff, vff
 from fcooper.geometry import pose_to_matrix, relative_transform
-from fcooper.machine import benchmark_options, machine_info, median_ms, write_results
+from fcooper.machine import benchmark_options, machine_info, median_ms, run_benchmark, write_results
 from fcooper.model import Detections, Detector
 from fcooper.model.weights import load_detector
 from fcooper.reducers import foreground_mask, select_cells, select_voxels
@@ -328,4 +328,4 @@ def _write(
 
 
 if __name__ == "__main__":
-    main()
+    run_benchmark(main)

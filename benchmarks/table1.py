@@ -19,7 +19,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from fcooper.evaluate import APRow, frame_ap
-from fcooper.machine import benchmark_options, write_results
+from fcooper.machine import benchmark_options, run_benchmark, write_results
 from fcooper.report import percent, run_evaluation
 
 # --- configuration -------------------------------------------------------------------------
@@ -147,4 +147,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_benchmark(main)

@@ -7,6 +7,7 @@ import json
 import os
 import platform
 import statistics
+import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -14,7 +15,9 @@ from typing import Any
 
 import torch
 
-__all__ = ["benchmark_options", "machine_info", "median_ms", "write_results"]
+from fcooper.errors import FCooperError
+
+__all__ = ["benchmark_options", "machine_info", "median_ms", "run_benchmark", "write_results"]
 
 
 def _cpu_model() -> str:
@@ -88,3 +91,12 @@ def benchmark_options(doc: str | None, out: Path, **knobs: int | float | str | P
             help="default: %(default)s",
         )
     return parser.parse_args()
+
+
+def run_benchmark(main: Callable[[], None]) -> None:
+    """Run a benchmark script's ``main``; a bad input (weights file, preset, data directory)
+    exits with status 1 and one line naming it instead of a traceback."""
+    try:
+        main()
+    except (FCooperError, OSError) as exc:
+        sys.exit(f"{Path(sys.argv[0]).name}: error: {exc}")

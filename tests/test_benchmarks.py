@@ -27,10 +27,10 @@ def data(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return tmp_path_factory.mktemp("data")
 
 
-def _bench(name: str, out: Path, *args: str) -> dict[str, Any]:
+def _script(name: str, *args: str) -> subprocess.CompletedProcess[str]:
     env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(ROOT)}
-    result = subprocess.run(
-        [sys.executable, f"benchmarks/{name}.py", "--out", str(out / name), *args],
+    return subprocess.run(
+        [sys.executable, f"benchmarks/{name}.py", *args],
         capture_output=True,
         text=True,
         check=False,
@@ -38,12 +38,24 @@ def _bench(name: str, out: Path, *args: str) -> dict[str, Any]:
         env=env,
         timeout=600,
     )
+
+
+def _bench(name: str, out: Path, *args: str) -> dict[str, Any]:
+    result = _script(name, "--out", str(out / name), *args)
     assert result.returncode == 0, result.stderr[-3000:]
     md = (out / f"{name}.md").read_text()
     assert md.startswith("# ") and "|---" in md
     payload: dict[str, Any] = json.loads((out / f"{name}.json").read_text())
     assert payload["machine"]["cpu"]
     return payload
+
+
+def test_bad_input_gets_one_line(tmp_path: Path) -> None:
+    missing = tmp_path / "nope.pt"
+    result = _script("channels", "--weights", str(missing), "--out", str(tmp_path / "c"))
+    assert result.returncode == 1
+    assert result.stderr.strip() == f"channels.py: error: {missing}: no such weights file"
+    assert not (tmp_path / "c.md").exists()
 
 
 def _is_ap(value: float) -> bool:
