@@ -18,9 +18,9 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from fcooper.evaluate import APRow, frame_ap
+from fcooper.evaluate import frame_ap
 from fcooper.machine import benchmark_options, run_benchmark, write_results
-from fcooper.report import percent, run_evaluation
+from fcooper.report import percent, run_evaluation, visibility
 
 # --- configuration -------------------------------------------------------------------------
 WEIGHTS = Path("fcooper/weights/lite.pt")
@@ -39,21 +39,6 @@ PAPER = {
     "parking lot 2 (T&J)": ((66.67, 18.85), (72.25, 46.42), (72.25, 25.00), (75.50, 50.00)),
 }
 # -------------------------------------------------------------------------------------------
-
-
-def _visibility(rows: list[APRow]) -> dict[tuple[str, str], tuple[int, float]]:
-    """Per (scenario, sensor), "all" included: cooperative ground-truth cars summed over receiver
-    samples, and the share of them the receiver sees itself — from the single-vehicle rows."""
-    gt = {
-        (r.scenario, r.lidar, r.truth): r.num_gt
-        for r in rows
-        if r.range == "all" and r.iou == "bev" and r.threshold == 0.7
-    }
-    return {
-        (scenario, lidar): (coop, gt.get((scenario, lidar, "own"), 0) / max(coop, 1))
-        for (scenario, lidar, truth), coop in gt.items()
-        if truth == TRUTH
-    }
 
 
 def main() -> None:
@@ -75,7 +60,7 @@ def main() -> None:
     }
     groups = sorted({(k[1], k[2]) for k in index}, key=lambda g: (g[0] == "all", g))
     meta = report.meta
-    seen = _visibility(report.rows["none"])
+    seen = visibility(report.rows["none"])
     lines = [
         "# Table 1 on the simulated test split",
         "",
@@ -99,7 +84,7 @@ def main() -> None:
                 row = index.get((m, scenario, lidar, rng))
                 cells.append(percent(row.ap) if row else "-")
         cars, share = seen.get((scenario, lidar), (0, math.nan))
-        cells += [str(cars), f"{share:.0%}"]
+        cells += [str(cars), "-" if math.isnan(share) else f"{share:.0%}"]
         lines.append(f"| {scenario} | {lidar} | " + " | ".join(cells) + " |")
     lines += [
         "",

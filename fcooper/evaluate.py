@@ -18,7 +18,7 @@ import numpy as np
 import numpy.typing as npt
 
 from fcooper.cooperative import FUSION_MODES, CooperativeDetector
-from fcooper.geometry import bev_iou, wrap_angle
+from fcooper.geometry import bev_iou_paired, wrap_angle
 from fcooper.metrics import IOU_FUNCTIONS, average_precision, match_frame
 from fcooper.model import Detector
 from fcooper.samples import Sample
@@ -205,8 +205,7 @@ def _share_iou70(det: Array, gt: Array, exact: list[int]) -> float:
     """Share of the pairs ``det[i], gt[i]`` at BEV IoU >= 0.7 once ``exact`` columns are true."""
     boxes = det.copy()
     boxes[:, exact] = gt[:, exact]
-    iou = [bev_iou(a[None], b[None])[0, 0] for a, b in zip(boxes, gt, strict=True)]
-    return float(np.mean(np.array(iou) >= 0.7))
+    return float(np.mean(bev_iou_paired(boxes, gt) >= 0.7))
 
 
 def localisation_errors(frames: Sequence[EvalFrame], truth: str) -> dict[str, dict[str, float]]:

@@ -23,7 +23,13 @@ import numpy.typing as npt
 import torch
 
 from fcooper.fusion import raw_points, sff, vff
-from fcooper.geometry import pose_to_matrix, relative_transform, transform_boxes, transform_points
+from fcooper.geometry import (
+    perturb_pose,
+    pose_to_matrix,
+    relative_transform,
+    transform_boxes,
+    transform_points,
+)
 from fcooper.model import Detector
 from fcooper.samples import GroundTruth, Sample, receiver_truth
 
@@ -92,8 +98,9 @@ def make_train_input(
     )
     poses = [np.asarray(f.pose, dtype=np.float64) for f in [receiver, *peers]]
     if peers and (pose_noise[0] > 0 or pose_noise[1] > 0):
-        sigma = np.repeat([pose_noise[0], math.radians(pose_noise[1])], 3) * rng.uniform()
-        poses = [p + rng.normal(0.0, 1.0, 6) * sigma for p in poses]
+        u = rng.uniform()  # this sample's share of the largest sigma
+        sigma_m, sigma_rad = pose_noise[0] * u, math.radians(pose_noise[1]) * u
+        poses = [perturb_pose(p, sigma_m, sigma_rad, rng) for p in poses]
     T_world_r = pose_to_matrix(poses[0])
     links = [relative_transform(T_world_r, pose_to_matrix(p)) for p in poses[1:]]
     grid = detector.config.grid

@@ -21,10 +21,12 @@ import numpy.typing as npt
 __all__ = [
     "bev_corners",
     "bev_iou",
+    "bev_iou_paired",
     "box_corners",
     "invert",
     "iou_3d",
     "matrix_to_pose",
+    "perturb_pose",
     "points_in_boxes",
     "pose_to_matrix",
     "relative_transform",
@@ -65,6 +67,15 @@ def rotation_matrix(roll: ArrayLike, pitch: ArrayLike, yaw: ArrayLike) -> Array:
     R[..., 2, 1] = cp * sr
     R[..., 2, 2] = cp * cr
     return R
+
+
+def perturb_pose(
+    pose: ArrayLike, sigma_m: float, sigma_rad: float, rng: np.random.Generator
+) -> Array:
+    """GPS/IMU error model: ``pose (6,)`` + N(0, sigma_m) on x, y, z and N(0, sigma_rad) on
+    roll, pitch, yaw (one draw of 6 standard normals from ``rng``)."""
+    sigma = np.repeat([sigma_m, sigma_rad], 3)
+    return np.asarray(pose, dtype=np.float64) + rng.normal(0.0, 1.0, 6) * sigma
 
 
 def pose_to_matrix(pose: ArrayLike) -> Array:
@@ -254,6 +265,18 @@ def bev_iou(boxes_a: ArrayLike, boxes_b: ArrayLike) -> Array:
     b = np.asarray(boxes_b, dtype=np.float64).reshape(-1, 7)
     inter = _pairwise_bev_intersection(a, b)
     union = (a[:, 3] * a[:, 4])[:, None] + (b[:, 3] * b[:, 4])[None, :] - inter
+    return np.where(union > 0, inter / np.maximum(union, _EPS), 0.0)
+
+
+def bev_iou_paired(boxes_a: ArrayLike, boxes_b: ArrayLike) -> Array:
+    """Rotated BEV IoU ``(N,)`` of each box ``boxes_a[i]`` with ``boxes_b[i]`` (both ``(N, 7)``);
+    the diagonal of :func:`bev_iou` without computing the rest."""
+    a = np.asarray(boxes_a, dtype=np.float64).reshape(-1, 7)
+    b = np.asarray(boxes_b, dtype=np.float64).reshape(-1, 7)
+    if len(a) == 0:
+        return np.zeros(0, dtype=np.float64)
+    inter = _intersection_area(bev_corners(a), bev_corners(b))
+    union = a[:, 3] * a[:, 4] + b[:, 3] * b[:, 4] - inter
     return np.where(union > 0, inter / np.maximum(union, _EPS), 0.0)
 
 

@@ -24,7 +24,7 @@ from fcooper.machine import machine_info
 from fcooper.model.weights import load_detector
 from fcooper.samples import GroundTruth
 
-__all__ = ["EvalReport", "percent", "run_evaluation"]
+__all__ = ["EvalReport", "percent", "run_evaluation", "visibility"]
 
 TRUTHS = (GroundTruth.OWN.value, GroundTruth.COOPERATIVE.value)
 
@@ -106,6 +106,26 @@ def percent(ap: float) -> str:
     return "-" if math.isnan(ap) else f"{100 * ap:.1f}"
 
 
+def visibility(rows: Sequence[APRow]) -> dict[tuple[str, str], tuple[int, float]]:
+    """Per (scenario, sensor), "all" included: the cooperative ground-truth cars summed over
+    the receiver samples, and the share of them the receiver sees itself (own / cooperative;
+    NaN without cooperative ground truth)."""
+    gt = {
+        (r.scenario, r.lidar, r.truth): r.num_gt
+        for r in rows
+        if r.range == "all" and r.iou == "bev" and r.threshold == 0.7
+    }
+    coop = GroundTruth.COOPERATIVE.value
+    return {
+        (scenario, lidar): (
+            n,
+            gt.get((scenario, lidar, GroundTruth.OWN.value), 0) / n if n else math.nan,
+        )
+        for (scenario, lidar, truth), n in gt.items()
+        if truth == coop
+    }
+
+
 def _table(rows: Sequence[APRow], thr: float) -> list[str]:
     index = {(r.scenario, r.lidar, r.truth, r.range, r.iou): r for r in rows if r.threshold == thr}
     groups = sorted({(r.scenario, r.lidar) for r in rows}, key=lambda g: (g[0] == "all", g))
@@ -114,6 +134,7 @@ def _table(rows: Sequence[APRow], thr: float) -> list[str]:
         "| coop near | coop far | coop all | share seen |"
     )
     out = [head, "|---|---|" + "---:|" * 7]
+    seen = visibility(rows)
     for scenario, lidar in groups:
         cells = []
         for truth in TRUTHS:
@@ -121,10 +142,9 @@ def _table(rows: Sequence[APRow], thr: float) -> list[str]:
                 bev = index.get((scenario, lidar, truth, rng, "bev"))
                 d3 = index.get((scenario, lidar, truth, rng, "3d"))
                 cells.append(f"{percent(bev.ap)} ({percent(d3.ap)})" if bev and d3 else "-")
-        own = index.get((scenario, lidar, "own", "all", "bev"))
-        coop = index.get((scenario, lidar, "cooperative", "all", "bev"))
-        share = f"{own.num_gt / coop.num_gt:.0%}" if own and coop and coop.num_gt else "-"
-        out.append(f"| {scenario} | {lidar} | " + " | ".join(cells) + f" | {share} |")
+        share = seen.get((scenario, lidar), (0, math.nan))[1]
+        cells.append("-" if math.isnan(share) else f"{share:.0%}")
+        out.append(f"| {scenario} | {lidar} | " + " | ".join(cells) + " |")
     return out
 
 

@@ -35,6 +35,7 @@ from fcooper.frames import (
     write_labels,
     write_scene,
 )
+from fcooper.geometry import perturb_pose
 from fcooper.sim.config import SimConfig
 from fcooper.sim.lidar import lidar_model
 from fcooper.sim.scan import scan
@@ -71,8 +72,7 @@ def _noisy_pose(
     if config.pose_noise_m == 0 and config.pose_noise_deg == 0:
         return true_pose, None
     rng = _stream(config, POSE_STREAM, frame, vehicle)
-    sigma = np.repeat([config.pose_noise_m, np.deg2rad(config.pose_noise_deg)], 3)
-    believed = true_pose + rng.normal(0.0, 1.0, 6) * sigma
+    believed = perturb_pose(true_pose, config.pose_noise_m, np.deg2rad(config.pose_noise_deg), rng)
     noise = PoseNoise(config.pose_noise_m, config.pose_noise_deg, true_pose.copy())
     return believed, noise
 

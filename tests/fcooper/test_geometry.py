@@ -196,3 +196,15 @@ def test_points_in_boxes() -> None:
     inside = g.points_in_boxes(pts, boxes)
     assert inside.shape == (1, 5)
     assert inside[0].tolist() == [True, True, False, False, True]
+
+
+def test_paired_bev_iou_is_the_diagonal_of_the_pairwise_one() -> None:
+    rng = np.random.default_rng(5)
+    a = np.column_stack(
+        [rng.uniform(-3, 3, (50, 3)), rng.uniform(1, 5, (50, 3)), rng.uniform(-3, 3, 50)]
+    )
+    b = a + np.column_stack(
+        [rng.normal(0, 0.5, (50, 3)), np.zeros((50, 3)), rng.normal(0, 0.3, 50)]
+    )
+    np.testing.assert_allclose(g.bev_iou_paired(a, b), np.diag(g.bev_iou(a, b)), atol=1e-12)
+    assert g.bev_iou_paired(np.zeros((0, 7)), np.zeros((0, 7))).shape == (0,)
