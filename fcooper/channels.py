@@ -45,7 +45,7 @@ def rank_channels(
             if zeroed is not None:
                 x[zeroed] = 0.0
             scores, deltas = detector.rpn_outputs(x[None])
-            total += detection_loss(scores, deltas, [t], cfg.alpha, cfg.beta).total.item()
+            total += detection_loss(scores, deltas, [t], cfg).total.item()
         return total / max(len(maps), 1)
 
     base = loss_of(None)

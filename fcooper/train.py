@@ -30,7 +30,7 @@ from fcooper.evaluate import quick_ap
 from fcooper.fused_inputs import make_train_input
 from fcooper.geometry import bev_iou
 from fcooper.model import Detector, assign_targets, detection_loss, get_preset
-from fcooper.model.weights import load_detector, save_weights
+from fcooper.model.weights import init_from, save_weights
 from fcooper.samples import GroundTruth
 
 __all__ = ["TRAIN_MODES", "TrainConfig", "TrainResult", "train"]
@@ -169,22 +169,19 @@ def train(
     detector = Detector(get_preset(config.preset))
     init_record: dict[str, Any] | None = None
     if config.init_weights is not None:
-        loaded = load_detector(config.init_weights)
-        start_from = loaded.detector
+        start_from = init_from(detector, config.init_weights)
+        if start_from.fresh:
+            log.info("not in %s, trained from scratch: %s", config.init_weights, start_from.fresh)
         init_record = {
             "file": str(config.init_weights),
-            "sha256": loaded.sha256,
+            "sha256": start_from.sha256,
+            "fresh_tensors": start_from.fresh,
             # The recipe of the weights this run starts from, so the chain is reproducible.
             **{
-                k: loaded.manifest.get(k)
+                k: start_from.manifest.get(k)
                 for k in ("command", "train_seeds", "metrics", "train_seconds")
             },
         }
-        if start_from.config.name != config.preset:
-            raise ConfigError(
-                f"{config.init_weights}: preset {start_from.config.name!r}, not {config.preset!r}"
-            )
-        detector.load_state_dict(start_from.state_dict())
     grid = detector.config.grid
     spec = DataSpec(
         config.data_root or out / "data",
@@ -244,9 +241,7 @@ def train(
                 maps.append(item.spatial)
                 targets.append(_targets(detector, item.gt, item.ignore))
             scores, deltas = detector.rpn_outputs(torch.stack(maps))
-            loss = detection_loss(
-                scores, deltas, targets, detector.config.alpha, detector.config.beta
-            )
+            loss = detection_loss(scores, deltas, targets, detector.config)
             opt.zero_grad(set_to_none=True)
             loss.total.backward()
             torch.nn.utils.clip_grad_norm_(detector.parameters(), 10.0)

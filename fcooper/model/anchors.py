@@ -1,8 +1,8 @@
 """Anchors and their training targets (VoxelNet §3.1).
 
-Anchors sit at the centres of the RPN output cells (stride 2 voxels), one per yaw of the
-:class:`~fcooper.model.config.AnchorConfig`. Flattened order is ``(H', W', A)``, matching the
-heads' ``(B, A, H', W')`` outputs permuted to ``(B, H', W', A)``.
+Anchors sit at the centres of the RPN output cells (``output_stride`` voxels: 2 in VoxelNet),
+one per yaw of the :class:`~fcooper.model.config.AnchorConfig`. Flattened order is
+``(H', W', A)``, matching the heads' ``(B, A, H', W')`` outputs permuted to ``(B, H', W', A)``.
 """
 
 from __future__ import annotations

@@ -51,7 +51,8 @@ class DetectorConfig:
     - middle: dense ``(B, C, nz, ny, nx)`` -> Conv3d layers ``middle`` -> reshape to
       ``(B, C' * nz', ny, nx)`` (the paper's 64 x 2 -> 128) -> optional Conv2d layers
       ``bev_middle`` -> spatial map ``(B, S, ny, nx)``, 0 in empty columns if ``sparse_spatial``;
-    - RPN: ``(B, S, ny, nx)`` -> score ``(B, A, ny/2, nx/2)`` and boxes ``(B, 7A, ny/2, nx/2)``.
+    - RPN: ``(B, S, ny, nx)`` -> score ``(B, A, ny/s, nx/s)`` and boxes ``(B, 7A, ny/s, nx/s)``,
+      ``s = output_stride``.
     """
 
     name: str
@@ -62,6 +63,10 @@ class DetectorConfig:
     bev_middle: tuple[int, ...]  # Conv2d output channels after the z reshape (may be empty)
     rpn_blocks: tuple[tuple[int, int], ...]  # per block: (channels, convs after the strided one)
     rpn_up: int  # channels of each upsampled block before concatenation
+    # Input cells per RPN output cell along x and y: 2 in VoxelNet (anchors every two voxels);
+    # 1 upsamples every block to the input resolution, adds the input map itself (the finest
+    # detail there is) and mixes them with a 1x1 conv, so anchors sit at every BEV cell.
+    output_stride: int = 2
     bev_kernel: int = 3  # kernel of the bev_middle Conv2d layers
     # Append each point's offset to its voxel centre to the VFE input (PointPillars); the
     # paper's VoxelNet input has only the offsets to the voxel mean.
@@ -77,13 +82,27 @@ class DetectorConfig:
     # Paper eq. 3: alpha weighs the negatives' BCE, beta the positives'.
     alpha: float = 1.0
     beta: float = 1.5
+    # Regression term: per-residual weights (x, y, z, l, w, h, yaw) and the SmoothL1 knee in
+    # residual units (VoxelNet/SECOND: 1/9, i.e. sigma = 3; a centre residual of 1/9 is 0.48 m
+    # for the car anchor, below which the loss is quadratic and its pull on the centre weak).
+    box_weights: tuple[float, ...] = (1.0,) * 7
+    smooth_l1_beta: float = 1.0 / 9.0
     score_threshold: float = 0.3
     nms_iou: float = 0.1  # cars never overlap in BEV; VoxelNet-style NMS is strict
     max_detections: int = 100
+    # Box voting after NMS (0 = off): each kept box becomes the score-weighted mean of the
+    # candidates overlapping it at BEV IoU >= vote_iou (fcooper.model.nms.vote_boxes).
+    vote_iou: float = 0.0
 
     def __post_init__(self) -> None:
         if self.max_points < 1 or not self.vfe or not self.rpn_blocks:
             raise ConfigError(f"preset {self.name!r}: T, vfe and rpn_blocks must be set")
+        if len(self.box_weights) != 7 or self.smooth_l1_beta <= 0:
+            raise ConfigError(
+                f"preset {self.name!r}: box_weights needs 7 values and smooth_l1_beta > 0"
+            )
+        if self.output_stride not in (1, 2):
+            raise ConfigError(f"preset {self.name!r}: output_stride must be 1 or 2")
         nx, ny, _ = self.grid.grid_size
         stride = 2 ** len(self.rpn_blocks)
         if nx % stride or ny % stride:
@@ -117,11 +136,6 @@ class DetectorConfig:
     def spatial_channels(self) -> int:
         """S: channels of the spatial map (what SFF ships; 128 in the paper)."""
         return self.bev_middle[-1] if self.bev_middle else self.reshaped_channels
-
-    @property
-    def output_stride(self) -> int:
-        """RPN output cells per input cell along x and y (VoxelNet: 2)."""
-        return 2
 
     @property
     def num_anchors_per_cell(self) -> int:
@@ -166,6 +180,9 @@ def _lite() -> DetectorConfig:
         bev_kernel=1,
         rpn_blocks=((64, 1), (64, 2), (128, 2)),
         rpn_up=64,
+        box_weights=(2.0, 2.0, 1.0, 1.0, 1.0, 1.0, 1.0),
+        smooth_l1_beta=1.0 / 36.0,
+        vote_iou=0.5,
     )
 
 

@@ -20,7 +20,7 @@ from fcooper.model.anchors import make_anchors
 from fcooper.model.coder import decode_boxes
 from fcooper.model.config import DetectorConfig
 from fcooper.model.middle import MiddleLayers, scatter_voxels
-from fcooper.model.nms import rotated_nms
+from fcooper.model.nms import rotated_nms, vote_boxes
 from fcooper.model.rpn import RPN
 from fcooper.model.vfe import VoxelFeatureEncoder
 from fcooper.voxel import VoxelSet, point_features, voxelize
@@ -107,7 +107,7 @@ class Detector(nn.Module):
 
     def rpn_outputs(self, spatial: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Spatial maps ``(B, S, H, W)`` -> score logits ``(B, K)`` and residuals ``(B, K, 7)``,
-        K = H/2 * W/2 * A in the anchors' order."""
+        K = H/s * W/s * A in the anchors' order (s = output_stride)."""
         scores, deltas = self.rpn(spatial)
         b, a, h, w = scores.shape
         scores = scores.permute(0, 2, 3, 1).reshape(b, h * w * a)
@@ -126,7 +126,8 @@ class Detector(nn.Module):
             ]
             boxes = decode_boxes(d[keep], self.anchors[keep])
             kept = rotated_nms(boxes, s[keep], cfg.nms_iou)[: cfg.max_detections]
-            out.append(Detections(boxes[kept], s[keep][kept]))
+            final = vote_boxes(boxes, s[keep], kept, cfg.vote_iou) if cfg.vote_iou else boxes[kept]
+            out.append(Detections(final, s[keep][kept]))
         return out
 
     def forward(self, clouds: Sequence[torch.Tensor]) -> list[Detections]:

@@ -4,7 +4,8 @@
         + 1 / N_pos * sum SmoothL1(P, G)
 
 BCE is computed from logits (numerically stable); SmoothL1 runs over the 7 residuals of the
-positive anchors and is summed over them, as in VoxelNet.
+positive anchors and is summed over them, as in VoxelNet, each residual weighted by the
+preset's ``box_weights`` (all 1 in eq. 3) with the knee at ``smooth_l1_beta``.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ import torch
 from torch.nn import functional
 
 from fcooper.model.anchors import AnchorTargets
+from fcooper.model.config import DetectorConfig
 
 __all__ = ["LossParts", "detection_loss"]
 
@@ -34,10 +36,10 @@ def detection_loss(
     scores: torch.Tensor,
     deltas: torch.Tensor,
     targets: Sequence[AnchorTargets],
-    alpha: float,
-    beta: float,
+    config: DetectorConfig,
 ) -> LossParts:
-    """scores: (B, K) logits, deltas: (B, K, 7), one :class:`AnchorTargets` per sample."""
+    """scores: (B, K) logits, deltas: (B, K, 7), one :class:`AnchorTargets` per sample; the
+    weights (alpha, beta, box_weights, smooth_l1_beta) are the preset's."""
     labels = torch.stack([t.labels for t in targets]).to(scores.device)  # (B, K)
     goal = torch.stack([t.deltas for t in targets]).to(scores.device)  # (B, K, 7)
     pos, neg = labels == 1, labels == 0
@@ -46,8 +48,10 @@ def detection_loss(
     bce = functional.binary_cross_entropy_with_logits(scores, pos.float(), reduction="none")
     negatives = (bce * neg).sum() / n_neg
     positives = (bce * pos).sum() / n_pos
-    regression = (
-        functional.smooth_l1_loss(deltas[pos], goal[pos], reduction="sum", beta=1.0 / 9.0) / n_pos
+    weights = torch.tensor(config.box_weights, dtype=deltas.dtype, device=deltas.device)
+    per_residual = functional.smooth_l1_loss(
+        deltas[pos], goal[pos], reduction="none", beta=config.smooth_l1_beta
     )
-    total = alpha * negatives + beta * positives + regression
+    regression = (per_residual * weights).sum() / n_pos
+    total = config.alpha * negatives + config.beta * positives + regression
     return LossParts(total, negatives.detach(), positives.detach(), regression.detach())

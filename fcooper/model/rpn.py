@@ -2,7 +2,9 @@
 
 Three blocks, each a stride-2 conv followed by ``n`` convs; each block's output is upsampled to
 half the input resolution, the three are concatenated and two 1x1 heads give, per anchor, a
-score logit and the 7 box residuals of the box coder (paper eq. 2).
+score logit and the 7 box residuals of the box coder (paper eq. 2). With ``output_stride`` 1
+the blocks are upsampled to the input resolution instead and concatenated with the input map
+itself, and a 1x1 conv mixes them before the heads.
 """
 
 from __future__ import annotations
@@ -24,7 +26,8 @@ def _conv(cin: int, cout: int, stride: int) -> list[nn.Module]:
 
 
 class RPN(nn.Module):
-    """``(B, S, H, W)`` -> scores ``(B, A, H/2, W/2)`` logits, boxes ``(B, 7A, H/2, W/2)``."""
+    """``(B, S, H, W)`` -> scores ``(B, A, H/s, W/s)`` logits, boxes ``(B, 7A, H/s, W/s)``,
+    ``s = config.output_stride``."""
 
     def __init__(self, config: DetectorConfig) -> None:
         super().__init__()
@@ -37,7 +40,7 @@ class RPN(nn.Module):
             for _ in range(repeats):
                 layers += _conv(channels, channels, 1)
             self.blocks.append(nn.Sequential(*layers))
-            factor = 2**k  # block k sits at stride 2^(k+1); bring it back to stride 2
+            factor = 2 ** (k + 1) // config.output_stride  # block k sits at stride 2^(k+1)
             self.ups.append(
                 nn.Sequential(
                     nn.ConvTranspose2d(channels, config.rpn_up, factor, factor, bias=False),
@@ -47,6 +50,13 @@ class RPN(nn.Module):
             )
             cin = channels
         width = config.rpn_up * len(config.rpn_blocks)
+        self.fine: nn.Module | None = None
+        if config.output_stride == 1:
+            self.fine = nn.Sequential(
+                nn.Conv2d(width + config.spatial_channels, width, 1, bias=False),
+                nn.BatchNorm2d(width, eps=1e-3, momentum=0.01),
+                nn.ReLU(inplace=True),
+            )
         self.score = nn.Conv2d(width, anchors, 1, bias=True)
         self.box = nn.Conv2d(width, 7 * anchors, 1)
         # Start with a low objectness prior (~1%) so the negatives' loss does not swamp the
@@ -60,5 +70,8 @@ class RPN(nn.Module):
         for block, up in zip(self.blocks, self.ups, strict=True):
             x = block(x)
             ups.append(up(x))
-        features = torch.cat(ups, dim=1)  # (B, up * blocks, H/2, W/2)
+        if self.fine is not None:
+            features = self.fine(torch.cat([*ups, spatial], dim=1))  # (B, up * blocks, H, W)
+        else:
+            features = torch.cat(ups, dim=1)  # (B, up * blocks, H/2, W/2)
         return self.score(features), self.box(features)

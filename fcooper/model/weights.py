@@ -26,9 +26,11 @@ from fcooper.model.config import DetectorConfig, get_preset
 from fcooper.model.detector import Detector
 
 __all__ = [
+    "InitRecord",
     "LoadedWeights",
     "config_record",
     "file_sha256",
+    "init_from",
     "load_detector",
     "manifest_path",
     "save_weights",
@@ -62,18 +64,22 @@ def config_record(config: DetectorConfig) -> str:
     return json.dumps(asdict(config), sort_keys=True)
 
 
-# Post-processing knobs: changing them does not change what the weights compute.
-_POST_PROCESSING = frozenset({"score_threshold", "nms_iou", "max_detections"})
+# Post-processing and loss knobs: changing them does not change what the weights compute.
+_NOT_COMPUTED = frozenset(
+    {"score_threshold", "nms_iou", "max_detections", "vote_iou"}
+    | {"alpha", "beta", "box_weights", "smooth_l1_beta"}
+)
 
 
 def _config_changes(saved: str, current: DetectorConfig) -> list[str]:
-    """Fields of ``current`` that differ from the ``saved`` record, post-processing aside."""
+    """Fields of ``current`` that differ from the ``saved`` record, post-processing and loss
+    weights aside."""
     try:
         old = json.loads(saved)
     except (TypeError, json.JSONDecodeError):
         return ["config (unreadable)"]
     new = json.loads(config_record(current))
-    keys = (old.keys() | new.keys()) - _POST_PROCESSING
+    keys = (old.keys() | new.keys()) - _NOT_COMPUTED
     return sorted(k for k in keys if old.get(k) != new.get(k))
 
 
@@ -113,13 +119,8 @@ class LoadedWeights:
         return f"{self.detector.config.name}:{self.sha256[:16]}"
 
 
-def load_detector(path: Path | str, device: str | torch.device = "cpu") -> LoadedWeights:
-    """Load weights written by :func:`save_weights` (or ``fcooper train``) into a new detector.
-
-    Every tensor's name and shape is checked against the preset the file names; a mismatch,
-    a missing file or a corrupt one raises :class:`WeightsError` naming the file.
-    """
-    p = Path(path)
+def _read_blob(p: Path) -> dict[str, Any]:
+    """The checked top level of the weights file ``p``: preset, state dict, maybe config."""
     if not p.is_file():
         raise WeightsError(f"{p}: no such weights file")
     try:
@@ -130,6 +131,31 @@ def load_detector(path: Path | str, device: str | torch.device = "cpu") -> Loade
         ) from exc
     if not isinstance(blob, dict) or set(blob) - {"config"} != {"preset", "state_dict"}:
         raise WeightsError(f"{p}: expected a dict with 'preset', 'config' and 'state_dict'")
+    return blob
+
+
+def _read_manifest(p: Path, digest: str) -> dict[str, Any]:
+    """The manifest beside ``p`` ({} if there is none); refuses one for another file."""
+    mpath = manifest_path(p)
+    if not mpath.is_file():
+        return {}
+    try:
+        manifest: dict[str, Any] = json.loads(mpath.read_text())
+    except json.JSONDecodeError as exc:
+        raise WeightsError(f"{mpath}: invalid JSON ({exc.msg}, line {exc.lineno})") from exc
+    if manifest.get("sha256") not in (None, digest):
+        raise WeightsError(f"{mpath}: sha256 does not match {p.name} (stale manifest?)")
+    return manifest
+
+
+def load_detector(path: Path | str, device: str | torch.device = "cpu") -> LoadedWeights:
+    """Load weights written by :func:`save_weights` (or ``fcooper train``) into a new detector.
+
+    Every tensor's name and shape is checked against the preset the file names; a mismatch,
+    a missing file or a corrupt one raises :class:`WeightsError` naming the file.
+    """
+    p = Path(path)
+    blob = _read_blob(p)
     detector = Detector(get_preset(str(blob["preset"])))
     if "config" in blob and (changed := _config_changes(blob["config"], detector.config)):
         raise WeightsError(
@@ -150,16 +176,37 @@ def load_detector(path: Path | str, device: str | torch.device = "cpu") -> Loade
             )
     detector.load_state_dict(got)
     digest = file_sha256(p)
-    manifest: dict[str, Any] = {}
-    mpath = manifest_path(p)
-    if mpath.is_file():
-        try:
-            manifest = json.loads(mpath.read_text())
-        except json.JSONDecodeError as exc:
-            raise WeightsError(f"{mpath}: invalid JSON ({exc.msg}, line {exc.lineno})") from exc
-        if manifest.get("sha256") not in (None, digest):
-            raise WeightsError(f"{mpath}: sha256 does not match {p.name} (stale manifest?)")
-    return LoadedWeights(detector.to(device).eval(), digest, manifest)
+    return LoadedWeights(detector.to(device).eval(), digest, _read_manifest(p, digest))
+
+
+@dataclass(frozen=True)
+class InitRecord:
+    """What :func:`init_from` took from a weights file (for the new file's manifest)."""
+
+    sha256: str
+    manifest: dict[str, Any]
+    fresh: list[str]  # tensors left at their new initialisation (absent or reshaped there)
+
+
+def init_from(detector: Detector, path: Path | str) -> InitRecord:
+    """Start ``detector`` from the weights file ``path`` (fine-tuning): every tensor whose name
+    and shape match is copied, the rest keep their fresh initialisation and are listed.
+
+    Unlike :func:`load_detector` this accepts a file of an older definition of the same preset
+    (e.g. another RPN head); it refuses one of another preset or one sharing no tensor.
+    """
+    p = Path(path)
+    blob = _read_blob(p)
+    if blob["preset"] != detector.config.name:
+        raise WeightsError(f"{p}: preset {blob['preset']!r}, not {detector.config.name!r}")
+    got = blob["state_dict"]
+    state = detector.state_dict()
+    same = {k: v for k, v in got.items() if k in state and tuple(v.shape) == tuple(state[k].shape)}
+    if not same:
+        raise WeightsError(f"{p}: no tensor fits preset {detector.config.name!r}")
+    detector.load_state_dict(same, strict=False)
+    digest = file_sha256(p)
+    return InitRecord(digest, _read_manifest(p, digest), sorted(set(state) - set(same)))
 
 
 def update_manifest(weights: Path, fields: dict[str, Any]) -> dict[str, Any]:

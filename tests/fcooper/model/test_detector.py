@@ -7,6 +7,7 @@ from dataclasses import replace
 import pytest
 import torch
 
+from fcooper.errors import ConfigError
 from fcooper.model import Detector, assign_targets, detection_loss, get_preset
 from fcooper.voxel import VoxelGrid
 
@@ -63,7 +64,7 @@ def test_few_steps_of_training_reduce_the_loss() -> None:
     for _ in range(40):
         table = det.voxel_features(det.voxelize(cloud))
         scores, deltas = det.rpn_outputs(det.spatial_features([table]))
-        loss = detection_loss(scores, deltas, targets, cfg.alpha, cfg.beta)
+        loss = detection_loss(scores, deltas, targets, cfg)
         opt.zero_grad()
         loss.total.backward()
         opt.step()
@@ -96,3 +97,33 @@ def test_centre_offsets_widen_the_vfe_input() -> None:
     assert voxels.points.shape[2] == 10
     with torch.no_grad():
         assert det.voxel_features(voxels).features.shape == (len(voxels), 32)
+
+
+def test_output_stride_one_puts_an_anchor_on_every_cell() -> None:
+    cfg = replace(get_preset("tiny"), output_stride=1)
+    det = Detector(cfg).eval()
+    nx, ny, _ = cfg.grid.grid_size
+    with torch.no_grad():
+        spatial = det.spatial_features([det.voxel_features(det.voxelize(_cloud(2000, 0, 12.0)))])
+        scores, deltas = det.rpn(spatial)
+        assert scores.shape == (1, 2, ny, nx) and deltas.shape == (1, 14, ny, nx)
+        assert len(det.anchors) == ny * nx * 2
+        assert torch.allclose(det.anchors[:2, :2], torch.tensor([[-15.75, -15.75]] * 2))
+        (out,) = det([_cloud(2000, 0, 12.0)])
+    assert out.boxes.shape[1] == 7
+    with pytest.raises(ConfigError, match="output_stride"):
+        replace(cfg, output_stride=4)
+
+
+def test_box_weights_scale_the_regression_term() -> None:
+    cfg = get_preset("tiny")
+    det = Detector(cfg)
+    gt = torch.tensor([[6.0, 2.0, -0.95, 3.9, 1.6, 1.56, 0.3]])
+    targets = [assign_targets(det.anchors, gt, cfg)]
+    scores, deltas = det.rpn_outputs(
+        det.spatial_features([det.voxel_features(det.voxelize(_cloud(500, 1, 12.0)))])
+    )
+    base = detection_loss(scores, deltas, targets, cfg)
+    double = detection_loss(scores, deltas, targets, replace(cfg, box_weights=(2.0,) * 7))
+    assert torch.isclose(double.regression, 2 * base.regression)
+    assert torch.isclose(double.total - base.total, base.regression)

@@ -8,7 +8,7 @@ import torch
 from shapely.geometry import Polygon
 
 from fcooper.geometry import bev_corners
-from fcooper.model import rotated_nms
+from fcooper.model import rotated_nms, vote_boxes
 
 
 def _slow_nms(boxes: np.ndarray, scores: np.ndarray, thr: float) -> list[int]:
@@ -51,3 +51,25 @@ def test_empty_and_single() -> None:
     assert rotated_nms(torch.zeros((0, 7)), torch.zeros(0), 0.1).numel() == 0
     one = torch.tensor([[0.0, 0, 0, 4, 2, 1.5, 0]])
     assert rotated_nms(one, torch.tensor([0.9]), 0.1).tolist() == [0]
+
+
+def test_box_voting_by_hand() -> None:
+    # Two candidates on one car (IoU 0.6), one far away, and the second one turned by pi.
+    boxes = torch.tensor(
+        [
+            [0.0, 0.0, 0.0, 4.0, 2.0, 1.5, 0.1],
+            [0.5, 0.0, 0.2, 4.0, 2.0, 1.5, 0.3 + np.pi],
+            [20.0, 0.0, 0.0, 4.0, 2.0, 1.5, 0.0],
+        ]
+    )
+    scores = torch.tensor([0.75, 0.25, 0.5])
+    keep = rotated_nms(boxes, scores, 0.1)
+    assert keep.tolist() == [0, 2]
+    voted = vote_boxes(boxes, scores, keep, 0.5)
+    expected = torch.tensor(
+        [[0.125, 0.0, 0.05, 4.0, 2.0, 1.5, 0.15], [20.0, 0.0, 0.0, 4.0, 2.0, 1.5, 0.0]]
+    )
+    assert torch.allclose(voted, expected, atol=1e-6)
+    # Above the candidates' overlap only a box itself votes: NMS output unchanged.
+    assert torch.equal(vote_boxes(boxes, scores, keep, 0.7), boxes[keep])
+    assert vote_boxes(boxes[:0], scores[:0], keep[:0], 0.5).shape == (0, 7)

@@ -11,7 +11,7 @@ import torch
 
 from fcooper.errors import WeightsError
 from fcooper.model import Detector, get_preset
-from fcooper.model.weights import load_detector, save_weights
+from fcooper.model.weights import init_from, load_detector, save_weights
 
 
 def test_round_trip_and_manifest(tmp_path: Path) -> None:
@@ -60,10 +60,31 @@ def test_a_changed_preset_definition_is_refused(tmp_path: Path) -> None:
     save_weights(other, path, {})
     with pytest.raises(WeightsError, match=r"tiny\.pt: .*changed: max_points, sensor_xy"):
         load_detector(path)
-    # Post-processing thresholds are not part of what the weights compute.
-    save_weights(Detector(replace(get_preset("tiny"), score_threshold=0.5)), path, {})
-    assert load_detector(path).detector.config.score_threshold == get_preset("tiny").score_threshold
+    # Post-processing thresholds and loss weights are not part of what the weights compute.
+    tuned = replace(get_preset("tiny"), score_threshold=0.5, vote_iou=0.5, box_weights=(2.0,) * 7)
+    save_weights(Detector(tuned), path, {})
+    assert load_detector(path).detector.config == get_preset("tiny")
     # A file from before the config record loads unchecked.
     legacy = tmp_path / "legacy.pt"
     torch.save({"preset": "tiny", "state_dict": other.state_dict()}, legacy)
     assert load_detector(legacy).detector.config == get_preset("tiny")
+
+
+def test_init_from_keeps_what_fits_and_lists_the_rest(tmp_path: Path) -> None:
+    torch.manual_seed(0)
+    old = Detector(get_preset("tiny"))
+    path = tmp_path / "tiny.pt"
+    save_weights(old, path, {"command": "fcooper train ..."})
+    # The same preset with a stride-1 RPN: the upsampling layers change shape, a mixing layer
+    # is new, everything else (VFE, middle, RPN blocks, heads) is copied.
+    new = Detector(replace(get_preset("tiny"), output_stride=1))
+    record = init_from(new, path)
+    assert record.manifest["command"] == "fcooper train ..."
+    assert record.fresh and all(k.startswith(("rpn.ups.", "rpn.fine.")) for k in record.fresh)
+    for name, tensor in new.state_dict().items():
+        if name not in record.fresh:
+            assert torch.equal(tensor, old.state_dict()[name]), name
+    other = tmp_path / "other.pt"
+    torch.save({"preset": "lite", "state_dict": {}}, other)
+    with pytest.raises(WeightsError, match=r"other\.pt: preset 'lite', not 'tiny'"):
+        init_from(new, other)
