@@ -191,7 +191,11 @@ def train(
         str, typer.Option(help="Modes a sample may draw (fused training): none,vff,sff,raw.")
     ] = "none",
     init_weights: Annotated[
-        Path | None, typer.Option(help="Start from these weights (fine-tuning).")
+        Path | None,
+        typer.Option(
+            help="Start from these weights (fine-tuning); tensors that no longer fit the preset "
+            "start fresh and are listed in the manifest."
+        ),
     ] = None,
     pose_noise_m: Annotated[
         float, typer.Option(help="Fused samples: largest GPS error sigma added to poses (m).")

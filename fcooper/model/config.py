@@ -180,8 +180,8 @@ def _lite() -> DetectorConfig:
         bev_kernel=1,
         rpn_blocks=((64, 1), (64, 2), (128, 2)),
         rpn_up=64,
-        box_weights=(2.0, 2.0, 1.0, 1.0, 1.0, 1.0, 1.0),
-        smooth_l1_beta=1.0 / 36.0,
+        box_weights=(4.0, 4.0, 1.0, 1.0, 1.0, 1.0, 1.0),
+        smooth_l1_beta=0.01,
         vote_iou=0.5,
     )
 

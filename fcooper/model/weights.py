@@ -4,11 +4,10 @@ A weights file ``NAME.pt`` holds ``{"preset": str, "config": str, "state_dict": 
 and nothing else, so it loads with ``torch.load(weights_only=True)``: no pickled code runs.
 ``config`` is the preset's full definition as JSON: a preset whose definition changed since the
 file was written (same tensor shapes, other meaning, e.g. another VFE input) is refused rather
-than loaded into the wrong model (post-processing thresholds may change); files written before
-the field existed load unchecked. Beside it,
-``NAME.json`` is the manifest: preset, the file's SHA-256 (the *model hash* the wire format and
-the edge check, the paper's "same model" assumption), and whatever the producer records —
-command, seeds, metrics.
+than loaded into the wrong model (post-processing and loss weights may change); files written
+before the field existed load unchecked. Beside it, ``NAME.json`` is the manifest: preset, the
+file's SHA-256 (the *model hash* the wire format and the edge check, the paper's "same model"
+assumption), and whatever the producer records — command, seeds, metrics.
 """
 
 from __future__ import annotations
@@ -66,8 +65,16 @@ def config_record(config: DetectorConfig) -> str:
 
 # Post-processing and loss knobs: changing them does not change what the weights compute.
 _NOT_COMPUTED = frozenset(
-    {"score_threshold", "nms_iou", "max_detections", "vote_iou"}
-    | {"alpha", "beta", "box_weights", "smooth_l1_beta"}
+    {
+        "score_threshold",
+        "nms_iou",
+        "max_detections",
+        "vote_iou",
+        "alpha",
+        "beta",
+        "box_weights",
+        "smooth_l1_beta",
+    }
 )
 
 
@@ -211,10 +218,7 @@ def init_from(detector: Detector, path: Path | str) -> InitRecord:
 
 def update_manifest(weights: Path, fields: dict[str, Any]) -> dict[str, Any]:
     """Add or replace ``fields`` in the manifest of ``weights`` (the weights file is unchanged)."""
-    mpath = manifest_path(weights)
-    manifest = json.loads(mpath.read_text()) if mpath.is_file() else {}
-    if manifest.get("sha256") not in (None, file_sha256(weights)):
-        raise WeightsError(f"{mpath}: sha256 does not match {weights.name} (stale manifest?)")
+    manifest = _read_manifest(weights, file_sha256(weights))
     manifest.update(fields)
-    _write_manifest(mpath, manifest)
+    _write_manifest(manifest_path(weights), manifest)
     return manifest

@@ -69,6 +69,7 @@ def test_train_resume_and_evaluate(tmp_path: Path) -> None:
     fused_result = train(fused)
     start = fused_result.manifest["init_weights"]
     assert start["sha256"] == result.manifest["sha256"] and start["command"] == "pytest"
+    assert start["fresh_tensors"] == []
     assert not (fused.out / "data").exists()
     assert fused_result.manifest["train"]["pose_noise_m"] == 0.2
     with pytest.raises(ConfigError, match="pose noise"):
