@@ -7,7 +7,8 @@
   by the 2D rigid part of ``T_r_s`` (nearest cell, so empty stays empty); maxout on overlap;
   optional channel selection (channels not sent keep the receiver's values).
 - :func:`raw_points` — Cooper's raw fusion: sender points moved into the receiver frame.
-- :func:`late_boxes` — late fusion: every vehicle's boxes in the receiver frame, then NMS.
+- :func:`late_boxes` — late fusion: every vehicle's boxes in the receiver frame, then NMS and
+  box voting.
 
 Features are post-ReLU (>= 0), so a missing feature is 0 and maxout needs no mask. Everything is
 vectorised: sort/unique and scatter-reduce, never a Python loop over voxels or cells.
@@ -25,7 +26,7 @@ import torch
 
 from fcooper.geometry import transform_boxes, transform_points
 from fcooper.model.detector import Detections, VoxelFeatures
-from fcooper.model.nms import rotated_nms
+from fcooper.model.nms import rotated_nms, vote_boxes
 from fcooper.voxel import VoxelGrid
 
 __all__ = ["FusedVoxels", "late_boxes", "raw_points", "sff", "vff", "vff_connections"]
@@ -187,8 +188,10 @@ def late_boxes(
     receiver: Detections,
     senders: Sequence[tuple[Detections, Matrix]],
     iou_threshold: float,
+    vote_iou: float = 0.0,
 ) -> Detections:
-    """Late fusion: every vehicle's boxes in the receiver frame, merged by rotated NMS."""
+    """Late fusion: every vehicle's boxes in the receiver frame, merged by rotated NMS, then (if
+    ``vote_iou``) each kept box voted with the others' boxes of that car (:func:`vote_boxes`)."""
     boxes = [receiver.boxes]
     scores = [receiver.scores]
     for dets, T_r_s in senders:
@@ -197,4 +200,6 @@ def late_boxes(
         scores.append(dets.scores.to(receiver.scores))
     all_boxes, all_scores = torch.cat(boxes), torch.cat(scores)
     keep = rotated_nms(all_boxes, all_scores, iou_threshold)
+    if vote_iou:
+        return Detections(vote_boxes(all_boxes, all_scores, keep, vote_iou), all_scores[keep])
     return Detections(all_boxes[keep], all_scores[keep])

@@ -115,7 +115,7 @@ class Detector(nn.Module):
         return scores, deltas
 
     def detect(self, spatial: torch.Tensor) -> list[Detections]:
-        """RPN, decoding, score threshold and rotated NMS, per map of the batch."""
+        """RPN, decoding, score threshold, rotated NMS and box voting (if vote_iou), per map."""
         scores, deltas = self.rpn_outputs(spatial)
         out = []
         cfg = self.config

@@ -151,3 +151,10 @@ def test_raw_points_and_late_boxes() -> None:
     fused = late_boxes(mine, [(theirs, _shift(10.0, 0.0, 0.0, math.pi))], iou_threshold=0.1)
     torch.testing.assert_close(fused.scores, torch.tensor([0.9, 0.8]))
     torch.testing.assert_close(fused.boxes[1, :2], torch.tensor([15.0, -3.0]), atol=1e-5, rtol=0)
+    # With voting, the receiver's box of the shared car (0.3 m behind the sender's) pulls the
+    # kept one by its share of the scores, 0.6 / 1.5.
+    mine = Detections(torch.tensor([[9.7, 0.0, -1.0, 4.0, 1.8, 1.5, 0.0]]), torch.tensor([0.6]))
+    voted = late_boxes(mine, [(theirs, _shift(10.0, 0.0, 0.0, math.pi))], 0.1, vote_iou=0.5)
+    torch.testing.assert_close(voted.scores, torch.tensor([0.9, 0.8]))
+    torch.testing.assert_close(voted.boxes[0, 0], torch.tensor(10.0 - 0.3 * 0.6 / 1.5))
+    torch.testing.assert_close(voted.boxes[1, :2], torch.tensor([15.0, -3.0]), atol=1e-5, rtol=0)
