@@ -26,7 +26,7 @@ import torch
 
 from fcooper.geometry import transform_boxes, transform_points
 from fcooper.model.detector import Detections, VoxelFeatures
-from fcooper.model.nms import rotated_nms, vote_boxes
+from fcooper.model.nms import nms_vote
 from fcooper.voxel import VoxelGrid
 
 __all__ = ["FusedVoxels", "late_boxes", "raw_points", "sff", "vff", "vff_connections"]
@@ -191,7 +191,7 @@ def late_boxes(
     vote_iou: float = 0.0,
 ) -> Detections:
     """Late fusion: every vehicle's boxes in the receiver frame, merged by rotated NMS, then (if
-    ``vote_iou``) each kept box voted with the others' boxes of that car (:func:`vote_boxes`)."""
+    ``vote_iou``) each kept box voted with the others' boxes of that car (:func:`nms_vote`)."""
     boxes = [receiver.boxes]
     scores = [receiver.scores]
     for dets, T_r_s in senders:
@@ -199,7 +199,4 @@ def late_boxes(
         boxes.append(torch.from_numpy(moved).to(receiver.boxes))
         scores.append(dets.scores.to(receiver.scores))
     all_boxes, all_scores = torch.cat(boxes), torch.cat(scores)
-    keep = rotated_nms(all_boxes, all_scores, iou_threshold)
-    if vote_iou:
-        return Detections(vote_boxes(all_boxes, all_scores, keep, vote_iou), all_scores[keep])
-    return Detections(all_boxes[keep], all_scores[keep])
+    return Detections(*nms_vote(all_boxes, all_scores, iou_threshold, vote_iou))

@@ -5,7 +5,7 @@ from fcooper.model.coder import decode_boxes, encode_boxes
 from fcooper.model.config import PRESETS, AnchorConfig, DetectorConfig, MiddleLayer, get_preset
 from fcooper.model.detector import Detections, Detector, VoxelFeatures
 from fcooper.model.loss import LossParts, detection_loss
-from fcooper.model.nms import rotated_nms, vote_boxes
+from fcooper.model.nms import nms_vote, rotated_nms, vote_boxes
 
 __all__ = [
     "PRESETS",
@@ -23,6 +23,7 @@ __all__ = [
     "encode_boxes",
     "get_preset",
     "make_anchors",
+    "nms_vote",
     "rotated_nms",
     "vote_boxes",
 ]

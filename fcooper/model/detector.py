@@ -20,7 +20,7 @@ from fcooper.model.anchors import make_anchors
 from fcooper.model.coder import decode_boxes
 from fcooper.model.config import DetectorConfig
 from fcooper.model.middle import MiddleLayers, scatter_voxels
-from fcooper.model.nms import rotated_nms, vote_boxes
+from fcooper.model.nms import nms_vote
 from fcooper.model.rpn import RPN
 from fcooper.model.vfe import VoxelFeatureEncoder
 from fcooper.voxel import VoxelSet, point_features, voxelize
@@ -125,9 +125,9 @@ class Detector(nn.Module):
                 : 4 * cfg.max_detections
             ]
             boxes = decode_boxes(d[keep], self.anchors[keep])
-            kept = rotated_nms(boxes, s[keep], cfg.nms_iou)[: cfg.max_detections]
-            final = vote_boxes(boxes, s[keep], kept, cfg.vote_iou) if cfg.vote_iou else boxes[kept]
-            out.append(Detections(final, s[keep][kept]))
+            out.append(
+                Detections(*nms_vote(boxes, s[keep], cfg.nms_iou, cfg.vote_iou, cfg.max_detections))
+            )
         return out
 
     def forward(self, clouds: Sequence[torch.Tensor]) -> list[Detections]:

@@ -1,13 +1,43 @@
-"""Rotated non-maximum suppression in bird's-eye view, and box voting after it."""
+"""Rotated non-maximum suppression in bird's-eye view, and box voting after it.
+
+:func:`nms_vote` is what post-processing calls (the detector, late fusion): one IoU matrix of
+the candidates serves both the suppression and the vote. :func:`rotated_nms` and
+:func:`vote_boxes` are the two steps on their own.
+"""
 
 from __future__ import annotations
 
 import numpy as np
+import numpy.typing as npt
 import torch
 
 from fcooper.geometry import bev_iou
 
-__all__ = ["rotated_nms", "vote_boxes"]
+__all__ = ["nms_vote", "rotated_nms", "vote_boxes"]
+
+
+def _sorted_iou(
+    boxes: torch.Tensor, scores: torch.Tensor
+) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.float64]]:
+    """Candidate order by decreasing score (ties: lower index first) and the ``(N, N)`` rotated
+    BEV IoU of the candidates in that order."""
+    order = torch.sort(scores, descending=True, stable=True).indices.cpu().numpy()
+    ordered = boxes[order].detach().cpu().double().numpy()
+    return order, bev_iou(ordered, ordered)
+
+
+def _greedy_keep(iou: npt.NDArray[np.float64], iou_threshold: float) -> list[int]:
+    """Positions (in score order) that greedy NMS keeps, given the score-ordered IoU matrix."""
+    suppressed = np.zeros(len(iou), dtype=bool)
+    keep = []
+    # One pass over the score-ordered candidates (at most config.max_candidates of them); each
+    # step is a vector operation over the IoU row, the same algorithm as torchvision's nms.
+    for i in range(len(iou)):
+        if suppressed[i]:
+            continue
+        keep.append(i)
+        suppressed |= iou[i] > iou_threshold
+    return keep
 
 
 def rotated_nms(boxes: torch.Tensor, scores: torch.Tensor, iou_threshold: float) -> torch.Tensor:
@@ -19,20 +49,28 @@ def rotated_nms(boxes: torch.Tensor, scores: torch.Tensor, iou_threshold: float)
     """
     if len(boxes) == 0:
         return torch.zeros(0, dtype=torch.long, device=boxes.device)
-    order = torch.sort(scores, descending=True, stable=True).indices.cpu().numpy()
-    iou = bev_iou(
-        boxes[order].detach().cpu().double().numpy(), boxes[order].detach().cpu().double().numpy()
-    )
-    suppressed = np.zeros(len(order), dtype=bool)
-    keep = []
-    # One pass over the score-ordered candidates (at most config.max_candidates of them); each
-    # step is a vector operation over the IoU row, the same algorithm as torchvision's nms.
-    for i in range(len(order)):
-        if suppressed[i]:
-            continue
-        keep.append(i)
-        suppressed |= iou[i] > iou_threshold
-    return torch.as_tensor(order[keep], dtype=torch.long, device=boxes.device)
+    order, iou = _sorted_iou(boxes, scores)
+    keep = order[_greedy_keep(iou, iou_threshold)]
+    return torch.as_tensor(keep, dtype=torch.long, device=boxes.device)
+
+
+def _vote(
+    boxes: torch.Tensor,
+    scores: torch.Tensor,
+    keep: torch.Tensor,
+    iou: npt.NDArray[np.float64],
+    vote_iou: float,
+) -> torch.Tensor:
+    """Box voting of ``boxes[keep]`` given their ``(K, N)`` IoU with every candidate."""
+    kept = boxes[keep]
+    votes = torch.as_tensor(iou >= vote_iou, device=boxes.device).to(boxes.dtype)  # (K, N)
+    votes[torch.arange(len(keep)), keep] = 1.0  # a box always votes for itself
+    w = votes * scores[None, :]
+    w = w / w.sum(dim=1, keepdim=True)
+    out = w @ boxes  # (K, 7); the yaw column is redone below
+    turn = torch.remainder(boxes[None, :, 6] - kept[:, 6:7] + np.pi / 2, np.pi) - np.pi / 2
+    out[:, 6] = kept[:, 6] + (w * turn).sum(dim=1)
+    return out
 
 
 def vote_boxes(
@@ -47,13 +85,29 @@ def vote_boxes(
     """
     if len(keep) == 0:
         return boxes[keep]
-    kept = boxes[keep]
-    iou = bev_iou(kept.detach().cpu().double().numpy(), boxes.detach().cpu().double().numpy())
-    votes = torch.as_tensor(iou >= vote_iou, device=boxes.device).to(boxes.dtype)  # (K, N)
-    votes[torch.arange(len(keep)), keep] = 1.0  # a box always votes for itself
-    w = votes * scores[None, :]
-    w = w / w.sum(dim=1, keepdim=True)
-    out = w @ boxes  # (K, 7); the yaw column is redone below
-    turn = torch.remainder(boxes[None, :, 6] - kept[:, 6:7] + np.pi / 2, np.pi) - np.pi / 2
-    out[:, 6] = kept[:, 6] + (w * turn).sum(dim=1)
-    return out
+    iou = bev_iou(
+        boxes[keep].detach().cpu().double().numpy(), boxes.detach().cpu().double().numpy()
+    )
+    return _vote(boxes, scores, keep, iou, vote_iou)
+
+
+def nms_vote(
+    boxes: torch.Tensor,
+    scores: torch.Tensor,
+    iou_threshold: float,
+    vote_iou: float = 0.0,
+    limit: int | None = None,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """:func:`rotated_nms` (at most ``limit`` boxes kept), then :func:`vote_boxes` if
+    ``vote_iou``; the candidates' IoU is computed once for both. Returns the boxes ``(K, 7)``
+    and their scores ``(K,)``, by decreasing score."""
+    if len(boxes) == 0:
+        return boxes, scores
+    order, iou = _sorted_iou(boxes, scores)
+    positions = _greedy_keep(iou, iou_threshold)[:limit]
+    keep = torch.as_tensor(order[positions], dtype=torch.long, device=boxes.device)
+    if not vote_iou:
+        return boxes[keep], scores[keep]
+    rows = np.empty((len(positions), len(order)), dtype=np.float64)
+    rows[:, order] = iou[positions]  # the kept boxes' IoU, columns back in candidate order
+    return _vote(boxes, scores, keep, rows, vote_iou), scores[keep]

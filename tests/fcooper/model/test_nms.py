@@ -8,7 +8,7 @@ import torch
 from shapely.geometry import Polygon
 
 from fcooper.geometry import bev_corners
-from fcooper.model import rotated_nms, vote_boxes
+from fcooper.model import nms_vote, rotated_nms, vote_boxes
 
 
 def _slow_nms(boxes: np.ndarray, scores: np.ndarray, thr: float) -> list[int]:
@@ -73,3 +73,27 @@ def test_box_voting_by_hand() -> None:
     # Above the candidates' overlap only a box itself votes: NMS output unchanged.
     assert torch.equal(vote_boxes(boxes, scores, keep, 0.7), boxes[keep])
     assert vote_boxes(boxes[:0], scores[:0], keep[:0], 0.5).shape == (0, 7)
+
+
+def test_nms_vote_is_nms_then_voting() -> None:
+    rng = np.random.default_rng(5)
+    n = 80
+    boxes = torch.from_numpy(
+        np.column_stack(
+            [
+                rng.uniform(0, 10, (n, 2)),
+                np.zeros(n),
+                rng.uniform(3, 5, n),
+                rng.uniform(1.5, 2, n),
+                np.ones(n),
+                rng.uniform(-3, 3, n),
+            ]
+        )
+    ).float()
+    scores = torch.from_numpy(rng.uniform(0, 1, n).round(2)).float()
+    keep = rotated_nms(boxes, scores, 0.1)[:5]
+    got_boxes, got_scores = nms_vote(boxes, scores, 0.1, 0.5, limit=5)
+    assert torch.equal(got_scores, scores[keep])
+    assert torch.equal(got_boxes, vote_boxes(boxes, scores, keep, 0.5))
+    assert torch.equal(nms_vote(boxes, scores, 0.1)[0], boxes[rotated_nms(boxes, scores, 0.1)])
+    assert nms_vote(boxes[:0], scores[:0], 0.1, 0.5)[0].shape == (0, 7)
