@@ -28,20 +28,30 @@ def _slow_nms(boxes: np.ndarray, scores: np.ndarray, thr: float) -> list[int]:
     return keep
 
 
-def test_matches_slow_loop() -> None:
-    rng = np.random.default_rng(3)
-    n = 120
+def _random_boxes(
+    rng: np.random.Generator,
+    n: int,
+    extent: float,
+    length: tuple[float, float],
+    width: tuple[float, float],
+) -> tuple[np.ndarray, np.ndarray]:
+    """``n`` overlapping boxes ``(n, 7)`` in an ``extent``-metre square and their scores, rounded
+    to 0.01 so that ties occur."""
     boxes = np.column_stack(
         [
-            rng.uniform(0, 15, (n, 2)),
+            rng.uniform(0, extent, (n, 2)),
             np.zeros(n),
-            rng.uniform(2, 5, n),
-            rng.uniform(1, 2, n),
+            rng.uniform(*length, n),
+            rng.uniform(*width, n),
             np.ones(n),
             rng.uniform(-3, 3, n),
         ]
     )
-    scores = rng.uniform(0, 1, n).round(2)  # rounding creates ties
+    return boxes, rng.uniform(0, 1, n).round(2)
+
+
+def test_matches_slow_loop() -> None:
+    boxes, scores = _random_boxes(np.random.default_rng(3), 120, 15.0, (2, 5), (1, 2))
     for thr in (0.0, 0.1, 0.5):
         fast = rotated_nms(torch.from_numpy(boxes).float(), torch.from_numpy(scores).float(), thr)
         assert fast.tolist() == _slow_nms(boxes.astype(np.float32).astype(np.float64), scores, thr)
@@ -76,21 +86,8 @@ def test_box_voting_by_hand() -> None:
 
 
 def test_nms_vote_is_nms_then_voting() -> None:
-    rng = np.random.default_rng(5)
-    n = 80
-    boxes = torch.from_numpy(
-        np.column_stack(
-            [
-                rng.uniform(0, 10, (n, 2)),
-                np.zeros(n),
-                rng.uniform(3, 5, n),
-                rng.uniform(1.5, 2, n),
-                np.ones(n),
-                rng.uniform(-3, 3, n),
-            ]
-        )
-    ).float()
-    scores = torch.from_numpy(rng.uniform(0, 1, n).round(2)).float()
+    array_boxes, array_scores = _random_boxes(np.random.default_rng(5), 80, 10.0, (3, 5), (1.5, 2))
+    boxes, scores = torch.from_numpy(array_boxes).float(), torch.from_numpy(array_scores).float()
     keep = rotated_nms(boxes, scores, 0.1)[:5]
     got_boxes, got_scores = nms_vote(boxes, scores, 0.1, 0.5, limit=5)
     assert torch.equal(got_scores, scores[keep])
