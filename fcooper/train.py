@@ -176,10 +176,13 @@ def train(
             "file": str(config.init_weights),
             "sha256": start_from.sha256,
             "fresh_tensors": start_from.fresh,
-            # The recipe of the weights this run starts from, so the chain is reproducible.
+            "grown_tensors": start_from.grown,
+            # The recipe of the weights this run starts from (and of theirs, nested), so the
+            # chain is reproducible.
             **{
-                k: start_from.manifest.get(k)
-                for k in ("command", "train_seeds", "metrics", "train_seconds")
+                k: start_from.manifest[k]
+                for k in ("command", "train_seeds", "metrics", "train_seconds", "init_weights")
+                if k in start_from.manifest
             },
         }
     grid = detector.config.grid

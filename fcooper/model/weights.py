@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 import torch
+from torch import nn
 
 from fcooper.errors import WeightsError
 from fcooper.model.config import DetectorConfig, get_preset
@@ -193,11 +194,39 @@ class InitRecord:
     sha256: str
     manifest: dict[str, Any]
     fresh: list[str]  # tensors left at their new initialisation (absent or reshaped there)
+    grown: list[str]  # weights embedded in zeros because their inputs or kernel grew
+
+
+def _grown(old: torch.Tensor, layer: nn.Module) -> torch.Tensor | None:
+    """``old`` embedded in zeros of ``layer``'s weight if ``layer`` is a Linear or a "same"
+    padded Conv whose inputs or kernel grew (same outputs, dim 0; more inputs, dim 1, the old
+    ones first; a wider kernel, dims 2+, the old one at its centre), else None.
+
+    The layer then computes what it did as long as the new inputs come after the old ones: the
+    new entries start at 0 and are learnt.
+    """
+    if isinstance(layer, nn.Conv2d | nn.Conv3d):
+        if any(p != k // 2 for p, k in zip(layer.padding, layer.kernel_size, strict=True)):
+            return None
+    elif not isinstance(layer, nn.Linear):
+        return None
+    shape = tuple(layer.weight.shape)
+    if old.dim() != len(shape) or old.shape[0] != shape[0]:
+        return None
+    grow = [n - o for o, n in zip(old.shape, shape, strict=True)]
+    if min(grow) < 0 or not any(grow) or any(g % 2 for g in grow[2:]):
+        return None
+    out = old.new_zeros(shape)
+    start = [0, 0, *(g // 2 for g in grow[2:])]
+    out[tuple(slice(s, s + n) for s, n in zip(start, old.shape, strict=True))] = old
+    return out
 
 
 def init_from(detector: Detector, path: Path | str) -> InitRecord:
     """Start ``detector`` from the weights file ``path`` (fine-tuning): every tensor whose name
-    and shape match is copied, the rest keep their fresh initialisation and are listed.
+    and shape match is copied, a weight whose inputs or kernel grew is embedded in zeros (see
+    :func:`_grown`: new VFE inputs appended, a 1x1 conv widened to 3x3), the rest keep their
+    fresh initialisation; the last two kinds are listed.
 
     Unlike :func:`load_detector` this accepts a file of an older definition of the same preset
     (e.g. another RPN head); it refuses one of another preset or one sharing no tensor.
@@ -211,9 +240,22 @@ def init_from(detector: Detector, path: Path | str) -> InitRecord:
     same = {k: v for k, v in got.items() if k in state and tuple(v.shape) == tuple(state[k].shape)}
     if not same:
         raise WeightsError(f"{p}: no tensor fits preset {detector.config.name!r}")
-    detector.load_state_dict(same, strict=False)
+    grown = {
+        k: g
+        for k, v in got.items()
+        if k.endswith(".weight")
+        and k in state
+        and k not in same
+        and (g := _grown(v, detector.get_submodule(k.removesuffix(".weight")))) is not None
+    }
+    detector.load_state_dict(same | grown, strict=False)
     digest = file_sha256(p)
-    return InitRecord(digest, _read_manifest(p, digest), sorted(set(state) - set(same)))
+    return InitRecord(
+        digest,
+        _read_manifest(p, digest),
+        sorted(set(state) - set(same) - set(grown)),
+        sorted(grown),
+    )
 
 
 def update_manifest(weights: Path, fields: dict[str, Any]) -> dict[str, Any]:

@@ -84,7 +84,32 @@ def test_init_from_keeps_what_fits_and_lists_the_rest(tmp_path: Path) -> None:
     for name, tensor in new.state_dict().items():
         if name not in record.fresh:
             assert torch.equal(tensor, old.state_dict()[name]), name
+    assert record.grown == []
     other = tmp_path / "other.pt"
     torch.save({"preset": "lite", "state_dict": {}}, other)
     with pytest.raises(WeightsError, match=r"other\.pt: preset 'lite', not 'tiny'"):
         init_from(new, other)
+
+
+def test_init_from_grows_inputs_and_kernels_without_changing_the_output(tmp_path: Path) -> None:
+    """A fine-tune that adds VFE inputs (centre offsets) and widens the 1x1 middle conv to 3x3
+    starts from a detector that computes exactly what the old one did."""
+    torch.manual_seed(0)
+    base = replace(get_preset("tiny"), bev_kernel=1)
+    old = Detector(base).eval()
+    path = tmp_path / "tiny.pt"
+    save_weights(old, path, {})
+    new = Detector(replace(base, bev_kernel=3, centre_offsets=True)).eval()
+    record = init_from(new, path)
+    assert record.fresh == []
+    assert record.grown == ["middle.bev.0.weight", "vfe.vfe.0.pointwise.0.weight"]
+    grown = new.state_dict()["middle.bev.0.weight"]
+    assert torch.equal(grown[:, :, 1, 1], old.state_dict()["middle.bev.0.weight"][:, :, 0, 0])
+    assert grown.abs().sum() == grown[:, :, 1, 1].abs().sum()
+
+    gen = torch.Generator().manual_seed(1)
+    lo, hi = torch.tensor([-15.0, -15.0, -2.5, 0.0]), torch.tensor([15.0, 15.0, 0.5, 1.0])
+    points = lo + (hi - lo) * torch.rand((3000, 4), generator=gen)
+    with torch.no_grad():
+        maps = [d.spatial_features([d.voxel_features(d.voxelize(points))]) for d in (old, new)]
+    assert torch.allclose(maps[0], maps[1], atol=1e-5)
