@@ -253,7 +253,7 @@ def _run_sample(
             dets = det([torch.from_numpy(raw_points(receiver.points, clouds))])[0]
         else:
             boxes = [(p.to_detections(), T) for p, T in received if isinstance(p, BoxesPayload)]
-            dets = late_boxes(own_dets, boxes, det.config.nms_iou, det.config.vote_iou)
+            dets = late_boxes(own_dets, boxes, grid, det.config.nms_iou, det.config.vote_iou)
         record(v.name, dets)
 
 

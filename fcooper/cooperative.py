@@ -6,8 +6,8 @@ This is what the edge runs per receiver (and what evaluation runs offline), pape
 - ``vff``: every vehicle's voxel features, fused in the receiver grid, then middle + RPN;
 - ``sff``: every vehicle's spatial map, fused in the receiver grid, then RPN;
 - ``raw``: all clouds moved into the receiver frame, then the whole detector (Cooper);
-- ``late``: every vehicle's own detections moved into the receiver frame and merged by NMS
-  and box voting (the preset's ``vote_iou``).
+- ``late``: every vehicle's own detections moved into the receiver frame, those inside its
+  detection range merged by NMS and box voting (the preset's ``vote_iou``).
 
 Neighbours are aligned with the poses the vehicles *believe* (``Frame.pose``), as an edge
 would; those farther than ``comm_range`` or captured more than ``max_skew`` apart are skipped
@@ -98,7 +98,7 @@ class CooperativeDetector:
         if mode == "late":
             own = det([torch.from_numpy(receiver.points)])[0]
             theirs = [(det([torch.from_numpy(f.points)])[0], T) for f, T in links]
-            return late_boxes(own, theirs, det.config.nms_iou, det.config.vote_iou)
+            return late_boxes(own, theirs, det.config.grid, det.config.nms_iou, det.config.vote_iou)
         tables = [
             det.voxel_features(det.voxelize(torch.from_numpy(f.points))) for f in [receiver, *peers]
         ]

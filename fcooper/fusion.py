@@ -187,16 +187,20 @@ def raw_points(
 def late_boxes(
     receiver: Detections,
     senders: Sequence[tuple[Detections, Matrix]],
+    grid: VoxelGrid,
     iou_threshold: float,
     vote_iou: float = 0.0,
 ) -> Detections:
-    """Late fusion: every vehicle's boxes in the receiver frame, merged by rotated NMS, then (if
-    ``vote_iou``) each kept box voted with the others' boxes of that car (:func:`nms_vote`)."""
+    """Late fusion: every vehicle's boxes in the receiver frame, those centred inside the
+    receiver's BEV range (``grid``, where every other mode's boxes lie by construction) merged
+    by rotated NMS, then (if ``vote_iou``) each kept box voted with the others' boxes of that car
+    (:func:`nms_vote`)."""
     boxes = [receiver.boxes]
     scores = [receiver.scores]
     for dets, T_r_s in senders:
-        moved = transform_boxes(dets.boxes.detach().cpu().double().numpy(), T_r_s)
-        boxes.append(torch.from_numpy(moved).to(receiver.boxes))
-        scores.append(dets.scores.to(receiver.scores))
+        moved = torch.from_numpy(transform_boxes(dets.boxes.detach().cpu().double().numpy(), T_r_s))
+        inside = grid.in_bev_range(moved)
+        boxes.append(moved[inside].to(receiver.boxes))
+        scores.append(dets.scores[inside.to(dets.scores.device)].to(receiver.scores))
     all_boxes, all_scores = torch.cat(boxes), torch.cat(scores)
     return Detections(*nms_vote(all_boxes, all_scores, iou_threshold, vote_iou))

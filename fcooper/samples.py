@@ -8,7 +8,9 @@ the detector's BEV range is a ground-truth box when at least ``min_points`` LiDA
 
 Every other labelled object in range — vans, trucks, cars below the threshold — is an *ignore*
 box: detecting it is neither a true nor a false positive. The receiver's own car is never part
-of its ground truth. Boxes are moved into the receiver's LiDAR frame with its **true** pose.
+of its ground truth but is an ignore box too: a neighbour's points (raw), features (VFF, SFF) or
+boxes (late) on it let a fused detector find it, which is right and not the receiver's business.
+Boxes are moved into the receiver's LiDAR frame with its **true** pose.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
+import torch
 
 from fcooper.frames import Frame, Label
 from fcooper.geometry import invert, pose_to_matrix, transform_boxes
@@ -73,18 +76,11 @@ def receiver_truth(
     connected: vehicle ids whose hits count under the cooperative rule (the receiver included
         implicitly); an empty sequence means every vehicle in the labels.
     """
-    others = [label for label in labels if label.id != receiver.vehicle_id]
-    if not others:
+    if not labels:
         return np.zeros((0, 7)), np.zeros((0, 7))
-    world = np.stack([label.box for label in others])
+    world = np.stack([label.box for label in labels])
     local = transform_boxes(world, invert(pose_to_matrix(receiver.true_pose)))
-    lo, hi = grid.range_min, grid.range_max
-    in_range = (
-        (local[:, 0] >= lo[0])
-        & (local[:, 0] < hi[0])
-        & (local[:, 1] >= lo[1])
-        & (local[:, 1] < hi[1])
-    )
+    in_range = grid.in_bev_range(torch.from_numpy(local)).numpy()
     allowed = set(connected) | {receiver.vehicle_id}
 
     def hits(label: Label) -> int:
@@ -92,7 +88,9 @@ def receiver_truth(
             return label.points.get(receiver.vehicle_id, 0)
         return sum(n for vid, n in label.points.items() if not connected or vid in allowed)
 
-    is_gt = np.array([label.cls == TARGET_CLASS and hits(label) >= min_points for label in others])
+    ego = np.array([label.id == receiver.vehicle_id for label in labels])
+    is_car = np.array([label.cls == TARGET_CLASS and hits(label) >= min_points for label in labels])
+    is_gt = is_car & ~ego
     return local[in_range & is_gt], local[in_range & ~is_gt]
 
 

@@ -62,6 +62,13 @@ class VoxelGrid:
         k = keys.long()
         return torch.stack([k % nx, (k // nx) % ny, k // (nx * ny)], dim=1)
 
+    def in_bev_range(self, xy: torch.Tensor) -> torch.Tensor:
+        """Bool ``(N,)``: which of the points ``xy (N, 2+)`` (x, y first, metres) lie inside the
+        grid's x, y range (lower bound inclusive, upper exclusive, as voxelisation keeps them)."""
+        x, y = xy[:, 0], xy[:, 1]
+        lo, hi = self.range_min, self.range_max
+        return (x >= lo[0]) & (x < hi[0]) & (y >= lo[1]) & (y < hi[1])
+
     def centres(self, coords: torch.Tensor) -> torch.Tensor:
         """Voxel centres ``(V, 3)`` in metres (LiDAR frame) of ``coords (V, 3)``."""
         lo = torch.tensor(self.range_min, dtype=torch.float32, device=coords.device)

@@ -148,13 +148,17 @@ def test_raw_points_and_late_boxes() -> None:
         ),
         torch.tensor([0.9, 0.8]),
     )
-    fused = late_boxes(mine, [(theirs, _shift(10.0, 0.0, 0.0, math.pi))], iou_threshold=0.1)
+    area = VoxelGrid((-20.0, -20.0, -3.0), (20.0, 20.0, 1.0), (0.5, 0.5, 2.0))
+    fused = late_boxes(mine, [(theirs, _shift(10.0, 0.0, 0.0, math.pi))], area, iou_threshold=0.1)
     torch.testing.assert_close(fused.scores, torch.tensor([0.9, 0.8]))
     torch.testing.assert_close(fused.boxes[1, :2], torch.tensor([15.0, -3.0]), atol=1e-5, rtol=0)
     # With voting, the receiver's box of the shared car (0.3 m behind the sender's) pulls the
     # kept one by its share of the scores, 0.6 / 1.5.
     mine = Detections(torch.tensor([[9.7, 0.0, -1.0, 4.0, 1.8, 1.5, 0.0]]), torch.tensor([0.6]))
-    voted = late_boxes(mine, [(theirs, _shift(10.0, 0.0, 0.0, math.pi))], 0.1, vote_iou=0.5)
+    voted = late_boxes(mine, [(theirs, _shift(10.0, 0.0, 0.0, math.pi))], area, 0.1, vote_iou=0.5)
     torch.testing.assert_close(voted.scores, torch.tensor([0.9, 0.8]))
     torch.testing.assert_close(voted.boxes[0, 0], torch.tensor(10.0 - 0.3 * 0.6 / 1.5))
     torch.testing.assert_close(voted.boxes[1, :2], torch.tensor([15.0, -3.0]), atol=1e-5, rtol=0)
+    # A sender's box outside the receiver's range is dropped, as no other mode could report it.
+    ahead = late_boxes(mine, [(theirs, _shift(25.0, 0.0, 0.0, math.pi))], area, 0.1)
+    torch.testing.assert_close(ahead.boxes[:, 0], torch.tensor([9.7]))

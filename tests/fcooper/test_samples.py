@@ -23,7 +23,7 @@ def _label(id: str, x: float, y: float, hits: dict[str, int], cls: str = "car") 
 
 
 LABELS = [
-    _label("car0", 10, 5, {"car1": 40}),  # the receiver itself: never its own ground truth
+    _label("car0", 10, 5, {"car1": 40}),  # the receiver itself: never ground truth, ignored
     _label("a", 20, 5, {"car0": 12, "car1": 3}),  # seen by the receiver
     _label("b", 30, 15, {"car1": 50}),  # seen only by the neighbour
     _label("c", 25, 8, {"car0": 2, "car1": 2}),  # too few hits for anyone
@@ -38,13 +38,14 @@ def test_own_rule() -> None:
     # Car "a" is 10 m east of a north-facing receiver: on its right, y = -10.
     np.testing.assert_allclose(gt[:, :3], [[0.0, -10.0, -0.9]], atol=1e-9)
     np.testing.assert_allclose(gt[0, 6], -math.pi / 2)
-    assert len(ignore) == 3  # b (not seen by car0), c (too few), van
+    assert len(ignore) == 4  # the receiver, b (not seen by car0), c (too few), van
+    np.testing.assert_allclose(ignore[0, :2], [0.0, 0.0], atol=1e-9)  # at its own origin
 
 
 def test_cooperative_rule() -> None:
     gt, ignore = receiver_truth(RECEIVER, LABELS, GRID, 5, GroundTruth.COOPERATIVE)
     assert len(gt) == 2  # a and b, not the receiver's own car
-    assert len(ignore) == 2  # c and the van
+    assert len(ignore) == 3  # the receiver, c and the van
     # Only connected vehicles count: without car1 in the fleet, b is not ground truth.
     gt_alone, _ = receiver_truth(RECEIVER, LABELS, GRID, 5, GroundTruth.COOPERATIVE, ("car0",))
     assert len(gt_alone) == 1
