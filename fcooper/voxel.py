@@ -14,7 +14,14 @@ from dataclasses import dataclass
 
 import torch
 
-__all__ = ["POINT_FEATURES", "VoxelGrid", "VoxelSet", "point_features", "voxelize"]
+__all__ = [
+    "POINT_FEATURES",
+    "VoxelGrid",
+    "VoxelSet",
+    "point_feature_scale",
+    "point_features",
+    "voxelize",
+]
 
 # Per-point input of the VFE: x, y, z, r, and the offsets to the voxel's point mean (VoxelNet).
 POINT_FEATURES = 7
@@ -23,6 +30,17 @@ POINT_FEATURES = 7
 def point_features(centre_offsets: bool) -> int:
     """Width of the per-point VFE input: 7 (VoxelNet), 10 with the offsets to the voxel centre."""
     return POINT_FEATURES + 3 * centre_offsets
+
+
+def point_feature_scale(grid: VoxelGrid, centre_offsets: bool, sensor_xy: bool) -> torch.Tensor:
+    """``(F,)`` typical magnitude of each VFE input feature of :func:`voxelize` (metres): half
+    the grid's extent for the sensor-frame x, y, z, 1 for r, half a voxel for offsets to the
+    voxel mean or centre. Dividing by it puts every feature in about [-1, 1]."""
+    half_extent = [(hi - lo) / 2 for lo, hi in zip(grid.range_min, grid.range_max, strict=True)]
+    half_voxel = [v / 2 for v in grid.voxel_size]
+    xy = half_extent[:2] if sensor_xy else half_voxel[:2]
+    scale = [*xy, half_extent[2], 1.0, *half_voxel] + (half_voxel if centre_offsets else [])
+    return torch.tensor(scale, dtype=torch.float32)
 
 
 @dataclass(frozen=True)

@@ -74,6 +74,10 @@ class DetectorConfig:
     # Feed the VFE the points' x, y in the sensor frame (VoxelNet); False puts the offsets to the
     # voxel centre in their place, so that a voxel feature does not say where its sender stood.
     sensor_xy: bool = True
+    # Divide each VFE input feature by its typical magnitude (fcooper.voxel.point_feature_scale):
+    # in metres a voxel's shape (offsets within +-0.25 m) is a hundredth of its position
+    # (+-32 m) at the first layer's input, and Adam's steps are the same size for both weights.
+    normalise_inputs: bool = False
     # Zero the spatial map wherever the BEV column holds no voxel, so that the map is as sparse
     # as the cloud (BatchNorm's shift would otherwise give empty cells a constant non-zero
     # vector) and "missing = 0" holds for SFF (DESIGN.md §6).

@@ -23,7 +23,7 @@ from fcooper.model.middle import MiddleLayers, scatter_voxels
 from fcooper.model.nms import nms_vote
 from fcooper.model.rpn import RPN
 from fcooper.model.vfe import VoxelFeatureEncoder
-from fcooper.voxel import VoxelSet, point_features, voxelize
+from fcooper.voxel import VoxelSet, point_feature_scale, point_features, voxelize
 
 __all__ = ["Detections", "Detector", "VoxelFeatures"]
 
@@ -67,6 +67,14 @@ class Detector(nn.Module):
         self.rpn = RPN(config)
         self.anchors: torch.Tensor
         self.register_buffer("anchors", make_anchors(config), persistent=False)
+        # (F,) factor on the VFE input: 1 / typical magnitude, or 1 (VoxelNet's metres).
+        scale = point_feature_scale(config.grid, config.centre_offsets, config.sensor_xy)
+        self.input_factor: torch.Tensor
+        self.register_buffer(
+            "input_factor",
+            1.0 / scale if config.normalise_inputs else torch.ones_like(scale),
+            persistent=False,
+        )
 
     @property
     def device(self) -> torch.device:
@@ -89,7 +97,8 @@ class Detector(nn.Module):
         if len(voxels) == 0:
             empty = torch.zeros((0, self.config.voxel_channels), device=self.device)
             return VoxelFeatures(voxels.coords, voxels.keys, empty)
-        return VoxelFeatures(voxels.coords, voxels.keys, self.vfe(voxels.points, voxels.num_points))
+        points = voxels.points * self.input_factor
+        return VoxelFeatures(voxels.coords, voxels.keys, self.vfe(points, voxels.num_points))
 
     def spatial_features(self, tables: Sequence[VoxelFeatures]) -> torch.Tensor:
         """Middle layers over a batch of voxel tables -> spatial maps ``(B, S, ny, nx)``; with

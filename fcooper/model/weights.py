@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import hashlib
 import json
-from dataclasses import asdict, dataclass
+from dataclasses import MISSING, asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
 
@@ -81,12 +81,16 @@ _NOT_COMPUTED = frozenset(
 
 def _config_changes(saved: str, current: DetectorConfig) -> list[str]:
     """Fields of ``current`` that differ from the ``saved`` record, post-processing and loss
-    weights aside."""
+    weights aside. A field added since the record was written counts as its default there
+    (e.g. a new option that is off by default)."""
     try:
         old = json.loads(saved)
     except (TypeError, json.JSONDecodeError):
         return ["config (unreadable)"]
     new = json.loads(config_record(current))
+    for f in fields(DetectorConfig):
+        if f.name not in old and f.default is not MISSING:
+            old[f.name] = json.loads(json.dumps(f.default))
     keys = (old.keys() | new.keys()) - _NOT_COMPUTED
     return sorted(k for k in keys if old.get(k) != new.get(k))
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from fcooper.voxel import VoxelGrid, voxelize
+from fcooper.voxel import VoxelGrid, point_feature_scale, voxelize
 
 GRID = VoxelGrid((0.0, -2.0, -1.0), (4.0, 2.0, 1.0), (1.0, 1.0, 1.0))  # 4 x 4 x 2 voxels
 
@@ -93,3 +93,16 @@ def test_voxel_input_without_sensor_xy_is_the_same_wherever_the_sensor_stands() 
     moved = voxelize(pts[:2] + torch.tensor([2.0, 1.0, 0.0, 0.0]), GRID, 4, sensor_xy=False)
     torch.testing.assert_close(moved.points, v.points[:1])
     torch.testing.assert_close(moved.coords, v.coords[:1] + torch.tensor([2, 1, 0]))
+
+
+def test_point_feature_scale_puts_every_input_near_unit_range() -> None:
+    grid = VoxelGrid((-32.0, -32.0, -3.0), (32.0, 32.0, 1.0), (0.5, 0.5, 2.0))
+    scale = point_feature_scale(grid, centre_offsets=True, sensor_xy=True)
+    assert scale.tolist() == [32, 32, 2, 1, 0.25, 0.25, 1, 0.25, 0.25, 1]
+    assert point_feature_scale(grid, False, sensor_xy=False).tolist()[:2] == [0.25, 0.25]
+    gen = torch.Generator().manual_seed(0)
+    points = torch.rand((5000, 4), generator=gen) * torch.tensor([64.0, 64.0, 4.0, 1.0])
+    points -= torch.tensor([32.0, 32.0, 3.0, 0.0])
+    voxels = voxelize(points, grid, 8, centre_offsets=True)
+    real = voxels.points[torch.arange(8)[None, :] < voxels.num_points[:, None]]
+    assert (real.abs() <= 2 * scale).all()  # absolute z spans [-3, 1]; offsets to the mean a voxel

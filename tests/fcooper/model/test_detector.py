@@ -127,3 +127,19 @@ def test_box_weights_scale_the_regression_term() -> None:
     double = detection_loss(scores, deltas, targets, replace(cfg, box_weights=(2.0,) * 7))
     assert torch.isclose(double.regression, 2 * base.regression)
     assert torch.isclose(double.total - base.total, base.regression)
+
+
+def test_normalised_inputs_only_rescale_the_first_vfe_layer() -> None:
+    """With ``normalise_inputs`` the VFE sees each feature divided by its typical magnitude:
+    scaling the first layer's columns by that magnitude gives back the detector in metres."""
+    torch.manual_seed(0)
+    metres = Detector(get_preset("tiny")).eval()
+    unit = Detector(replace(get_preset("tiny"), normalise_inputs=True)).eval()
+    unit.load_state_dict(metres.state_dict())
+    assert not torch.equal(unit.input_factor, metres.input_factor)
+    with torch.no_grad():
+        unit.vfe.vfe[0].pointwise[0].weight.div_(unit.input_factor)
+        cloud = _cloud(3000, 1, 30.0) - torch.tensor([15.0, 0.0, 0.0, 0.0])
+        maps = [d.spatial_features([d.voxel_features(d.voxelize(cloud))]) for d in (metres, unit)]
+    assert maps[0].abs().sum() > 0
+    torch.testing.assert_close(maps[0], maps[1], atol=1e-4, rtol=1e-4)

@@ -11,7 +11,13 @@ import torch
 
 from fcooper.errors import WeightsError
 from fcooper.model import Detector, get_preset
-from fcooper.model.weights import init_from, load_detector, save_weights
+from fcooper.model.weights import (
+    _config_changes,
+    config_record,
+    init_from,
+    load_detector,
+    save_weights,
+)
 
 
 def test_round_trip_and_manifest(tmp_path: Path) -> None:
@@ -64,6 +70,18 @@ def test_a_changed_preset_definition_is_refused(tmp_path: Path) -> None:
     tuned = replace(get_preset("tiny"), score_threshold=0.5, vote_iou=0.5, box_weights=(2.0,) * 7)
     save_weights(Detector(tuned), path, {})
     assert load_detector(path).detector.config == get_preset("tiny")
+    # A record from before a field existed counts it at its default: loads while the preset
+    # keeps the default, is refused once the preset turns the option on.
+    det = Detector(get_preset("tiny"))
+    record = json.loads(config_record(det.config))
+    del record["normalise_inputs"]
+    older = tmp_path / "older.pt"
+    torch.save(
+        {"preset": "tiny", "config": json.dumps(record), "state_dict": det.state_dict()}, older
+    )
+    assert load_detector(older).detector.config == get_preset("tiny")
+    turned_on = replace(det.config, normalise_inputs=True)
+    assert _config_changes(json.dumps(record), turned_on) == ["normalise_inputs"]
     # A file from before the config record loads unchecked.
     legacy = tmp_path / "legacy.pt"
     torch.save({"preset": "tiny", "state_dict": other.state_dict()}, legacy)
