@@ -177,6 +177,7 @@ def train(
             "sha256": start_from.sha256,
             "fresh_tensors": start_from.fresh,
             "grown_tensors": start_from.grown,
+            "rescaled_tensors": start_from.rescaled,
             # The recipe of the weights this run starts from (and of theirs, nested), so the
             # chain is reproducible.
             **{

@@ -12,6 +12,7 @@ assumption), and whatever the producer records — command, seeds, metrics.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 from dataclasses import MISSING, asdict, dataclass, fields
@@ -24,6 +25,7 @@ from torch import nn
 from fcooper.errors import WeightsError
 from fcooper.model.config import DetectorConfig, get_preset
 from fcooper.model.detector import Detector
+from fcooper.voxel import point_feature_scale
 
 __all__ = [
     "InitRecord",
@@ -199,6 +201,7 @@ class InitRecord:
     manifest: dict[str, Any]
     fresh: list[str]  # tensors left at their new initialisation (absent or reshaped there)
     grown: list[str]  # weights embedded in zeros because their inputs or kernel grew
+    rescaled: list[str]  # the first VFE weight, when normalise_inputs differs from the file's
 
 
 def _grown(old: torch.Tensor, layer: nn.Module) -> torch.Tensor | None:
@@ -253,13 +256,39 @@ def init_from(detector: Detector, path: Path | str) -> InitRecord:
         and (g := _grown(v, detector.get_submodule(k.removesuffix(".weight")))) is not None
     }
     detector.load_state_dict(same | grown, strict=False)
+    rescaled = _rescale_inputs(detector, blob.get("config"))
     digest = file_sha256(p)
     return InitRecord(
         digest,
         _read_manifest(p, digest),
         sorted(set(state) - set(same) - set(grown)),
         sorted(grown),
+        rescaled,
     )
+
+
+_FIRST_VFE = "vfe.vfe.0.pointwise.0"
+
+
+def _rescale_inputs(detector: Detector, saved: object) -> list[str]:
+    """If the file's preset (its ``saved`` config record; none: an old file, metres) fed the
+    VFE metres and ``detector`` normalises its inputs, or the reverse, scale the first VFE
+    layer's columns so that it computes what it did; returns the weights so changed."""
+    was = False
+    if isinstance(saved, str):
+        with contextlib.suppress(json.JSONDecodeError, AttributeError):
+            was = bool(json.loads(saved).get("normalise_inputs", False))
+    cfg = detector.config
+    if was == cfg.normalise_inputs:
+        return []
+    layer = detector.get_submodule(_FIRST_VFE)
+    if not isinstance(layer, nn.Linear):
+        raise TypeError(f"{_FIRST_VFE} is a {type(layer).__name__}, expected the first VFE Linear")
+    weight = layer.weight  # (out, F)
+    scale = point_feature_scale(cfg.grid, cfg.centre_offsets, cfg.sensor_xy).to(weight)
+    with torch.no_grad():  # input x / scale needs weight * scale, and the reverse
+        weight.mul_(scale if cfg.normalise_inputs else 1.0 / scale)
+    return [f"{_FIRST_VFE}.weight"]
 
 
 def update_manifest(weights: Path, fields: dict[str, Any]) -> dict[str, Any]:

@@ -119,7 +119,7 @@ def test_init_from_grows_inputs_and_kernels_without_changing_the_output(tmp_path
     save_weights(old, path, {})
     new = Detector(replace(base, bev_kernel=3, centre_offsets=True)).eval()
     record = init_from(new, path)
-    assert record.fresh == []
+    assert record.fresh == [] and record.rescaled == []
     assert record.grown == ["middle.bev.0.weight", "vfe.vfe.0.pointwise.0.weight"]
     grown = new.state_dict()["middle.bev.0.weight"]
     assert torch.equal(grown[:, :, 1, 1], old.state_dict()["middle.bev.0.weight"][:, :, 0, 0])
@@ -131,3 +131,27 @@ def test_init_from_grows_inputs_and_kernels_without_changing_the_output(tmp_path
     with torch.no_grad():
         maps = [d.spatial_features([d.voxel_features(d.voxelize(points))]) for d in (old, new)]
     assert torch.allclose(maps[0], maps[1], atol=1e-5)
+
+
+def test_init_from_rescales_the_first_layer_when_inputs_become_normalised(tmp_path: Path) -> None:
+    torch.manual_seed(0)
+    old = Detector(get_preset("tiny")).eval()
+    path = tmp_path / "tiny.pt"
+    save_weights(old, path, {})
+    new = Detector(replace(get_preset("tiny"), normalise_inputs=True, centre_offsets=True)).eval()
+    record = init_from(new, path)
+    assert record.rescaled == ["vfe.vfe.0.pointwise.0.weight"]
+    # And back: a file of normalised inputs into a preset in metres.
+    back_path = tmp_path / "unit.pt"
+    save_weights(new, back_path, {})
+    back = Detector(replace(get_preset("tiny"), centre_offsets=True)).eval()
+    assert init_from(back, back_path).rescaled == ["vfe.vfe.0.pointwise.0.weight"]
+    gen = torch.Generator().manual_seed(1)
+    lo, hi = torch.tensor([-15.0, -15.0, -2.5, 0.0]), torch.tensor([15.0, 15.0, 0.5, 1.0])
+    points = lo + (hi - lo) * torch.rand((3000, 4), generator=gen)
+    with torch.no_grad():
+        maps = [
+            d.spatial_features([d.voxel_features(d.voxelize(points))]) for d in (old, new, back)
+        ]
+    torch.testing.assert_close(maps[0], maps[1], atol=1e-4, rtol=1e-4)
+    torch.testing.assert_close(maps[0], maps[2], atol=1e-4, rtol=1e-4)
