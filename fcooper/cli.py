@@ -193,8 +193,10 @@ def train(
     init_weights: Annotated[
         Path | None,
         typer.Option(
-            help="Start from these weights (fine-tuning); tensors that no longer fit the preset "
-            "start fresh and are listed in the manifest."
+            help="Start from these weights (fine-tuning). New VFE inputs and wider conv "
+            "kernels start at 0 around the old weights, a switch to normalised inputs rescales "
+            "the first layer; other tensors that no longer fit start fresh. All are listed in "
+            "the manifest."
         ),
     ] = None,
     pose_noise_m: Annotated[
