@@ -9,7 +9,7 @@ the detector's BEV range is a ground-truth box when at least ``min_points`` LiDA
 Every other labelled object in range — vans, trucks, cars below the threshold — is an *ignore*
 box: detecting it is neither a true nor a false positive. The receiver's own car is never part
 of its ground truth but is an ignore box too: a neighbour's points (raw), features (VFF, SFF) or
-boxes (late) on it let a fused detector find it, which is right and not the receiver's business.
+boxes (late) on it let a fused detector find it, and that is neither rewarded nor punished.
 Boxes are moved into the receiver's LiDAR frame with its **true** pose.
 """
 

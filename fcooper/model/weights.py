@@ -233,7 +233,8 @@ def init_from(detector: Detector, path: Path | str) -> InitRecord:
     """Start ``detector`` from the weights file ``path`` (fine-tuning): every tensor whose name
     and shape match is copied, a weight whose inputs or kernel grew is embedded in zeros (see
     :func:`_grown`: new VFE inputs appended, a 1x1 conv widened to 3x3), the rest keep their
-    fresh initialisation; the last two kinds are listed.
+    fresh initialisation; if ``normalise_inputs`` differs from the file's preset the first VFE
+    layer is rescaled to match. Everything not copied as is gets listed.
 
     Unlike :func:`load_detector` this accepts a file of an older definition of the same preset
     (e.g. another RPN head); it refuses one of another preset or one sharing no tensor.
