@@ -97,7 +97,9 @@ class Detector(nn.Module):
         if len(voxels) == 0:
             empty = torch.zeros((0, self.config.voxel_channels), device=self.device)
             return VoxelFeatures(voxels.coords, voxels.keys, empty)
-        points = voxels.points * self.input_factor
+        points = voxels.points
+        if self.config.normalise_inputs:
+            points = points * self.input_factor
         return VoxelFeatures(voxels.coords, voxels.keys, self.vfe(points, voxels.num_points))
 
     def spatial_features(self, tables: Sequence[VoxelFeatures]) -> torch.Tensor:
