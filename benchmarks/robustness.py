@@ -1,4 +1,4 @@
-"""Robustness of VFF and SFF to GPS/IMU drift and to capture-time skew (paper §4.6).
+"""Robustness of VFF, SFF and late fusion to GPS/IMU drift and to capture-time skew (paper §4.6).
 
 Drift: the test scenes are re-simulated with Gaussian pose noise on every vehicle, receiver
 included (the believed poses change, the points and the truth do not), and fusion aligns
@@ -38,7 +38,7 @@ WEIGHTS = Path("fcooper/weights/lite.pt")
 SCENES = 4  # per scenario and sensor, test split (the scenes of Table 1)
 FRAMES = 2  # the first captures only, to keep the sweep short
 MIN_POINTS = 5
-MODES = ("vff", "sff")
+MODES = ("vff", "sff", "late")
 DRIFT = (
     (0.0, 0.0),
     (0.1, 0.0),
@@ -69,7 +69,7 @@ def _ap(coop: CooperativeDetector, samples: list[Sample], mode: str) -> APs:
 
 
 def _crossover(results: dict[str, dict[str, APs]], single: APs, lidar: str) -> str:
-    """The drift settings at which VFF and SFF still beat the single vehicle (AP@0.7, all)."""
+    """The drift settings at which every mode still beats the single vehicle (AP@0.7, all)."""
     floor = single[0].get(f"{lidar}/all", math.nan)
     keep = [
         k.removeprefix("drift ")
@@ -116,8 +116,8 @@ def _skewed(spec: DataSpec, steps: int, grid: VoxelGrid) -> list[Sample]:
                 scenario=scene.scenario or "",
                 lidar=scene.lidar,
             ):
-                late = tuple(before[n.vehicle_id] for n in s.neighbours)
-                out.append(replace(s, neighbours=late))
+                earlier = tuple(before[n.vehicle_id] for n in s.neighbours)
+                out.append(replace(s, neighbours=earlier))
     return out
 
 
@@ -189,7 +189,8 @@ def main() -> None:
         "The single vehicle on the same (drift-free) samples, all ranges: VLP-16 "
         f"{percent(single[0].get('vlp16/all', math.nan))}, HDL-64E "
         f"{percent(single[0].get('hdl64/all', math.nan))} (drift does not touch it). "
-        f"VFF and SFF both stay above it at: VLP-16 {_crossover(results, single, 'vlp16')}; "
+        f"VFF, SFF and late fusion all stay above it at: VLP-16 "
+        f"{_crossover(results, single, 'vlp16')}; "
         f"HDL-64E {_crossover(results, single, 'hdl64')}. Beyond that an edge should not fuse: "
         "`FusionSettings(pose_gate=(metres, degrees))` skips neighbours whose reported pose "
         "sigma is worse.",
