@@ -109,6 +109,15 @@ def test_init_from_keeps_what_fits_and_lists_the_rest(tmp_path: Path) -> None:
         init_from(new, other)
 
 
+def _maps_of_one_cloud(*detectors: Detector) -> list[torch.Tensor]:
+    """Each detector's spatial map of the same seeded random cloud (3000 points, 30 x 30 m)."""
+    gen = torch.Generator().manual_seed(1)
+    lo, hi = torch.tensor([-15.0, -15.0, -2.5, 0.0]), torch.tensor([15.0, 15.0, 0.5, 1.0])
+    points = lo + (hi - lo) * torch.rand((3000, 4), generator=gen)
+    with torch.no_grad():
+        return [d.spatial_features([d.voxel_features(d.voxelize(points))]) for d in detectors]
+
+
 def test_init_from_grows_inputs_and_kernels_without_changing_the_output(tmp_path: Path) -> None:
     """A fine-tune that adds VFE inputs (centre offsets) and widens the 1x1 middle conv to 3x3
     starts from a detector that computes exactly what the old one did."""
@@ -125,11 +134,7 @@ def test_init_from_grows_inputs_and_kernels_without_changing_the_output(tmp_path
     assert torch.equal(grown[:, :, 1, 1], old.state_dict()["middle.bev.0.weight"][:, :, 0, 0])
     assert grown.abs().sum() == grown[:, :, 1, 1].abs().sum()
 
-    gen = torch.Generator().manual_seed(1)
-    lo, hi = torch.tensor([-15.0, -15.0, -2.5, 0.0]), torch.tensor([15.0, 15.0, 0.5, 1.0])
-    points = lo + (hi - lo) * torch.rand((3000, 4), generator=gen)
-    with torch.no_grad():
-        maps = [d.spatial_features([d.voxel_features(d.voxelize(points))]) for d in (old, new)]
+    maps = _maps_of_one_cloud(old, new)
     assert torch.allclose(maps[0], maps[1], atol=1e-5)
 
 
@@ -146,12 +151,6 @@ def test_init_from_rescales_the_first_layer_when_inputs_become_normalised(tmp_pa
     save_weights(new, back_path, {})
     back = Detector(replace(get_preset("tiny"), centre_offsets=True)).eval()
     assert init_from(back, back_path).rescaled == ["vfe.vfe.0.pointwise.0.weight"]
-    gen = torch.Generator().manual_seed(1)
-    lo, hi = torch.tensor([-15.0, -15.0, -2.5, 0.0]), torch.tensor([15.0, 15.0, 0.5, 1.0])
-    points = lo + (hi - lo) * torch.rand((3000, 4), generator=gen)
-    with torch.no_grad():
-        maps = [
-            d.spatial_features([d.voxel_features(d.voxelize(points))]) for d in (old, new, back)
-        ]
+    maps = _maps_of_one_cloud(old, new, back)
     torch.testing.assert_close(maps[0], maps[1], atol=1e-4, rtol=1e-4)
     torch.testing.assert_close(maps[0], maps[2], atol=1e-4, rtol=1e-4)
