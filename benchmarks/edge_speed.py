@@ -2,8 +2,10 @@
 
 The vehicles' voxel tables / spatial maps are computed beforehand (they arrive over the wire);
 timed are ``vff`` + middle + RPN + NMS, and ``sff`` + RPN + NMS, for a receiver with two
-neighbours, medians over REPEATS. Wire decoding is measured by benchmarks/payload.py. Writes
-benchmarks/results/edge_speed.{md,json}. Run: ``python benchmarks/edge_speed.py``.
+neighbours, medians over REPEATS; "RPN + NMS" includes the box refinement of presets that have
+one, which is also timed on its own (all its passes, on the receiver's boxes). Wire decoding is
+measured by benchmarks/payload.py. Writes benchmarks/results/edge_speed.{md,json}. Run:
+``python benchmarks/edge_speed.py``.
 """
 
 from __future__ import annotations
@@ -32,6 +34,14 @@ OUT = Path(__file__).parent / "results" / "edge_speed"
 # -------------------------------------------------------------------------------------------
 
 
+def _refine(det: Detector, maps: list[torch.Tensor], boxes: torch.Tensor) -> torch.Tensor:
+    """What ``detect`` does after NMS: the preset's passes of the box refiner."""
+    assert det.refiner is not None
+    for _ in range(det.config.refine_passes):
+        boxes = det.refiner.refine(maps, boxes)
+    return boxes
+
+
 def _rows(det: Detector, config: SimConfig, repeats: int) -> list[dict[str, object]]:
     _, frames, _ = next(iter(simulate_frames(config)))
     ids = sorted(frames)
@@ -45,6 +55,9 @@ def _rows(det: Detector, config: SimConfig, repeats: int) -> list[dict[str, obje
     warps = list(zip(maps[1:], links, strict=True))
     with torch.inference_mode():
         fused = vff(tables[0], senders, grid, TOL).table
+    with torch.inference_mode():
+        boxes = det.detect(maps[:1])[0].boxes
+        refine_maps = det.rpn_maps(maps[:1])[2][0]
     rows: list[dict[str, object]] = []
     for threads in THREADS:
         torch.set_num_threads(threads)
@@ -61,8 +74,11 @@ def _rows(det: Detector, config: SimConfig, repeats: int) -> list[dict[str, obje
                     ),
                     "sff_fuse_ms": median_ms(lambda: sff(maps[0], warps, grid), repeats),
                     "rpn_nms_ms": median_ms(lambda: det.detect(maps[:1]), repeats),
+                    "boxes": len(boxes),
                 }
             )
+            if det.refiner is not None:
+                rows[-1]["refine_ms"] = median_ms(lambda: _refine(det, refine_maps, boxes), repeats)
     return rows
 
 
@@ -82,14 +98,15 @@ def main() -> None:
         "fusing two vehicles <= 10 ms; decode + fuse + RPN + NMS p50 <= 50 ms.",
         "",
         "| sensor | threads | voxels (r, s1, s2) | VFF fuse | VFF middle+RPN+NMS "
-        "| SFF fuse | RPN+NMS |",
-        "|---|---:|---|---:|---:|---:|---:|",
+        "| SFF fuse | RPN+NMS | boxes | of which refinement |",
+        "|---|---:|---|---:|---:|---:|---:|---:|---:|",
     ]
     for r in rows:
         lines.append(
             f"| {r['lidar']} | {r['threads']} | {r['voxels']} | {r['vff_fuse_ms']:.1f} | "
             f"{r['vff_middle_rpn_nms_ms']:.1f} | {r['sff_fuse_ms']:.1f} | "
-            f"{r['rpn_nms_ms']:.1f} |"
+            f"{r['rpn_nms_ms']:.1f} | {r['boxes']} | "
+            + (f"{r['refine_ms']:.1f} |" if "refine_ms" in r else "off |")
         )
     write_results(args.out, {"machine": info, "rows": rows}, lines)
 

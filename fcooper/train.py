@@ -30,6 +30,7 @@ from fcooper.evaluate import quick_ap
 from fcooper.fused_inputs import make_train_input
 from fcooper.geometry import bev_iou
 from fcooper.model import Detector, assign_targets, detection_loss, get_preset
+from fcooper.model.refine import refinement_loss
 from fcooper.model.weights import init_from, save_weights
 from fcooper.samples import GroundTruth
 
@@ -114,6 +115,7 @@ class _Logger:
         "negatives",
         "positives",
         "regression",
+        "refine",
         "lr",
         "seconds",
         "val_ap",
@@ -122,7 +124,11 @@ class _Logger:
     def __init__(self, out: Path) -> None:
         self.jsonl = out / "log.jsonl"
         self.csv = out / "log.csv"
-        if not self.csv.exists():
+        self.fields: tuple[str, ...] = self.FIELDS
+        if self.csv.exists():  # a resumed run keeps the columns it started with
+            with self.csv.open(newline="") as f:
+                self.fields = tuple(next(csv.reader(f), self.FIELDS))
+        else:
             with self.csv.open("w", newline="") as f:
                 csv.writer(f).writerow(self.FIELDS)
 
@@ -130,7 +136,7 @@ class _Logger:
         with self.jsonl.open("a") as f:
             f.write(json.dumps(row) + "\n")
         with self.csv.open("a", newline="") as f:
-            csv.writer(f).writerow([row.get(k, "") for k in self.FIELDS])
+            csv.writer(f).writerow([row.get(k, "") for k in self.fields])
 
 
 def _checkpoint(
@@ -244,10 +250,22 @@ def train(
                 )
                 maps.append(item.spatial)
                 targets.append(_targets(detector, item.gt, item.ignore))
-            scores, deltas = detector.rpn_outputs(torch.stack(maps))
+            scores, deltas, refine_maps = detector.rpn_maps(torch.stack(maps))
             loss = detection_loss(scores, deltas, targets, detector.config)
+            total, refine = loss.total, torch.zeros(())
+            if detector.refiner is not None:
+                refine = refinement_loss(
+                    detector.refiner,
+                    refine_maps,
+                    deltas,
+                    targets,
+                    detector.anchors,
+                    detector.config,
+                    gen,
+                )
+                total = total + detector.config.refine_weight * refine
             opt.zero_grad(set_to_none=True)
-            loss.total.backward()
+            total.backward()
             torch.nn.utils.clip_grad_norm_(detector.parameters(), 10.0)
             opt.step()
             sched.step()
@@ -255,10 +273,11 @@ def train(
             row: dict[str, float] = {
                 "step": step,
                 "epoch": epoch,
-                "loss": loss.total.item(),
+                "loss": total.item(),
                 "negatives": loss.negatives.item(),
                 "positives": loss.positives.item(),
                 "regression": loss.regression.item(),
+                "refine": refine.item(),
                 "lr": float(sched.get_last_lr()[0]),
                 "seconds": time.perf_counter() - start,
             }

@@ -1,4 +1,5 @@
-"""The VoxelNet-style detector of the paper §3: VFE -> middle -> RPN, with anchors, coder, loss."""
+"""The VoxelNet-style detector of the paper §3: VFE -> middle -> RPN (+ box refinement), with
+anchors, coder, loss."""
 
 from fcooper.model.anchors import AnchorTargets, assign_targets, make_anchors
 from fcooper.model.coder import decode_boxes, encode_boxes
@@ -6,11 +7,13 @@ from fcooper.model.config import PRESETS, AnchorConfig, DetectorConfig, MiddleLa
 from fcooper.model.detector import Detections, Detector, VoxelFeatures
 from fcooper.model.loss import LossParts, detection_loss
 from fcooper.model.nms import nms_vote, rotated_nms, vote_boxes
+from fcooper.model.refine import BoxRefiner
 
 __all__ = [
     "PRESETS",
     "AnchorConfig",
     "AnchorTargets",
+    "BoxRefiner",
     "Detections",
     "Detector",
     "DetectorConfig",

@@ -14,10 +14,11 @@ import math
 
 import torch
 
-__all__ = ["decode_boxes", "encode_boxes"]
+__all__ = ["decode_boxes", "encode_boxes", "wrap_half_pi"]
 
 
-def _wrap_half_pi(angle: torch.Tensor) -> torch.Tensor:
+def wrap_half_pi(angle: torch.Tensor) -> torch.Tensor:
+    """``angle`` (radians) wrapped into ``[-pi/2, pi/2)``: a box turned by pi is the same box."""
     return torch.remainder(angle + math.pi / 2, math.pi) - math.pi / 2
 
 
@@ -32,7 +33,7 @@ def encode_boxes(boxes: torch.Tensor, anchors: torch.Tensor) -> torch.Tensor:
             torch.log(boxes[:, 3] / anchors[:, 3]),
             torch.log(boxes[:, 4] / anchors[:, 4]),
             torch.log(boxes[:, 5] / anchors[:, 5]),
-            _wrap_half_pi(boxes[:, 6] - anchors[:, 6]),
+            wrap_half_pi(boxes[:, 6] - anchors[:, 6]),
         ],
         dim=1,
     )

@@ -97,6 +97,16 @@ class DetectorConfig:
     # Box voting after NMS (0 = off): each kept box becomes the score-weighted mean of the
     # candidates overlapping it at BEV IoU >= vote_iou (fcooper.model.nms.vote_boxes).
     vote_iou: float = 0.0
+    # Box refinement after NMS (fcooper.model.refine; 0 = off, as in VoxelNet): the maps are
+    # sampled on a grid in each kept box's frame, reduced to this many channels per point, and
+    # an MLP regresses the box against itself. With refine_rpn_features the RPN's block
+    # features are sampled too, not only the spatial map.
+    refine_channels: int = 0
+    refine_rpn_features: bool = False
+    refine_weight: float = 1.0  # of the refinement's SmoothL1 term in the training loss
+    # Times the refiner runs at inference, each pass on the boxes of the one before (it is
+    # trained on the RPN's boxes, i.e. for the first pass).
+    refine_passes: int = 1
 
     def __post_init__(self) -> None:
         if self.max_points < 1 or not self.vfe or not self.rpn_blocks:
@@ -104,6 +114,10 @@ class DetectorConfig:
         if len(self.box_weights) != 7 or self.smooth_l1_beta <= 0:
             raise ConfigError(
                 f"preset {self.name!r}: box_weights needs 7 values and smooth_l1_beta > 0"
+            )
+        if self.refine_channels < 0 or self.refine_passes < 1:
+            raise ConfigError(
+                f"preset {self.name!r}: refine_channels must be >= 0 and refine_passes >= 1"
             )
         if self.output_stride not in (1, 2):
             raise ConfigError(f"preset {self.name!r}: output_stride must be 1 or 2")
@@ -172,7 +186,9 @@ def _lite() -> DetectorConfig:
     a Conv2d of the same work on this CPU (74 vs 14 ms measured), so the middle layer folds z
     into channels and mixes them with a 1x1 Conv2d (what a (2, 1, 1) Conv3d would do); the
     three stages stay separate. The RPN is kept shallow because training on 2 CPU cores is
-    bound by convolution backward passes (about 4x the forward pass).
+    bound by convolution backward passes (about 4x the forward pass). A box refiner after NMS
+    reads the spatial map and the RPN's features around each kept box, twice (README: it took
+    the single vehicle's validation AP@0.7 from 72.6 to 88.8 on HDL-64E).
     """
     return DetectorConfig(
         name="lite",
@@ -187,6 +203,9 @@ def _lite() -> DetectorConfig:
         box_weights=(4.0, 4.0, 1.0, 1.0, 1.0, 1.0, 1.0),
         smooth_l1_beta=0.01,
         vote_iou=0.5,
+        refine_channels=16,
+        refine_rpn_features=True,
+        refine_passes=2,
     )
 
 
@@ -201,6 +220,7 @@ def _tiny() -> DetectorConfig:
         bev_middle=(16,),
         rpn_blocks=((16, 1), (16, 1), (32, 1)),
         rpn_up=16,
+        refine_channels=4,
     )
 
 

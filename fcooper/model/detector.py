@@ -2,7 +2,8 @@
 
     points (N, 4) --voxelize--> VoxelSet --voxel_features--> VoxelFeatures (V, C)   <- VFF ships
         --spatial_features--> spatial map (B, S, H, W)                               <- SFF ships
-        --detect--> Detections (boxes, scores)
+        --detect--> Detections (boxes, scores)     RPN, NMS, voting, then box refinement if the
+                                                   preset has it (fcooper.model.refine)
 
 All tensors are in the LiDAR frame of the vehicle the features are expressed in (the receiver's
 after fusion). The detector takes its device from its parameters; inputs are moved to it.
@@ -21,6 +22,7 @@ from fcooper.model.coder import decode_boxes
 from fcooper.model.config import DetectorConfig
 from fcooper.model.middle import MiddleLayers, scatter_voxels
 from fcooper.model.nms import nms_vote
+from fcooper.model.refine import BoxRefiner
 from fcooper.model.rpn import RPN
 from fcooper.model.vfe import VoxelFeatureEncoder
 from fcooper.voxel import VoxelSet, point_feature_scale, point_features, voxelize
@@ -65,6 +67,12 @@ class Detector(nn.Module):
         self.vfe = VoxelFeatureEncoder(config.vfe, point_features(config.centre_offsets))
         self.middle = MiddleLayers(config)
         self.rpn = RPN(config)
+        self.refiner: BoxRefiner | None = None
+        if config.refine_channels > 0:
+            sampled = config.spatial_channels
+            if config.refine_rpn_features:
+                sampled += self.rpn.feature_channels
+            self.refiner = BoxRefiner(config, sampled)
         self.anchors: torch.Tensor
         self.register_buffer("anchors", make_anchors(config), persistent=False)
         # (F,) factor on the VFE input: 1 / typical magnitude, or 1 (VoxelNet's metres).
@@ -119,26 +127,42 @@ class Detector(nn.Module):
     def rpn_outputs(self, spatial: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Spatial maps ``(B, S, H, W)`` -> score logits ``(B, K)`` and residuals ``(B, K, 7)``,
         K = H/s * W/s * A in the anchors' order (s = output_stride)."""
-        scores, deltas = self.rpn(spatial)
+        scores, deltas, _ = self.rpn_maps(spatial)
+        return scores, deltas
+
+    def rpn_maps(
+        self, spatial: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, list[list[torch.Tensor]]]:
+        """:meth:`rpn_outputs` and, per sample, the maps the box refiner samples (the spatial map
+        ``(S, H, W)``, then the RPN's features ``(U, H/s, W/s)`` if the preset asks for them)."""
+        features = self.rpn.features(spatial)
+        scores, deltas = self.rpn.score(features), self.rpn.box(features)
         b, a, h, w = scores.shape
         scores = scores.permute(0, 2, 3, 1).reshape(b, h * w * a)
         deltas = deltas.view(b, a, 7, h, w).permute(0, 3, 4, 1, 2).reshape(b, h * w * a, 7)
-        return scores, deltas
+        with_rpn = self.config.refine_rpn_features
+        maps = [[spatial[i], features[i]] if with_rpn else [spatial[i]] for i in range(b)]
+        return scores, deltas, maps
 
     def detect(self, spatial: torch.Tensor) -> list[Detections]:
-        """RPN, decoding, score threshold, rotated NMS and box voting (if vote_iou), per map."""
-        scores, deltas = self.rpn_outputs(spatial)
+        """RPN, decoding, score threshold, rotated NMS, box voting (if vote_iou) and box
+        refinement (if refine_channels), per map."""
+        scores, deltas, maps = self.rpn_maps(spatial)
         out = []
         cfg = self.config
-        for s, d in zip(torch.sigmoid(scores), deltas, strict=True):
+        for s, d, m in zip(torch.sigmoid(scores), deltas, maps, strict=True):
             keep = torch.nonzero(s >= cfg.score_threshold).squeeze(1)
             keep = keep[torch.argsort(s[keep], descending=True, stable=True)][
                 : 4 * cfg.max_detections
             ]
             boxes = decode_boxes(d[keep], self.anchors[keep])
-            out.append(
-                Detections(*nms_vote(boxes, s[keep], cfg.nms_iou, cfg.vote_iou, cfg.max_detections))
+            kept, kept_scores = nms_vote(
+                boxes, s[keep], cfg.nms_iou, cfg.vote_iou, cfg.max_detections
             )
+            if self.refiner is not None:
+                for _ in range(cfg.refine_passes):
+                    kept = self.refiner.refine(m, kept)
+            out.append(Detections(kept, kept_scores))
         return out
 
     def forward(self, clouds: Sequence[torch.Tensor]) -> list[Detections]:

@@ -64,7 +64,17 @@ class RPN(nn.Module):
         assert self.score.bias is not None  # created with bias=True above
         nn.init.constant_(self.score.bias, -4.6)
 
+    @property
+    def feature_channels(self) -> int:
+        """Channels of :meth:`features` (what the heads and the box refiner read)."""
+        return int(self.score.in_channels)
+
     def forward(self, spatial: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        features = self.features(spatial)
+        return self.score(features), self.box(features)
+
+    def features(self, spatial: torch.Tensor) -> torch.Tensor:
+        """``(B, S, H, W)`` -> the heads' input ``(B, up * blocks, H/s, W/s)``."""
         x = spatial
         ups = []
         for block, up in zip(self.blocks, self.ups, strict=True):
@@ -74,4 +84,4 @@ class RPN(nn.Module):
             features = self.fine(torch.cat([*ups, spatial], dim=1))  # (B, up * blocks, H, W)
         else:
             features = torch.cat(ups, dim=1)  # (B, up * blocks, H/2, W/2)
-        return self.score(features), self.box(features)
+        return features

@@ -73,6 +73,8 @@ _NOT_COMPUTED = frozenset(
         "nms_iou",
         "max_detections",
         "vote_iou",
+        "refine_passes",
+        "refine_weight",
         "alpha",
         "beta",
         "box_weights",
