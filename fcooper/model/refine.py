@@ -38,7 +38,8 @@ __all__ = [
     "sample_box_grid",
 ]
 
-# The sampling grid in the box frame: along x across points, 0.5 m apart, centred on the box.
+# The sampling grid in the box frame: GRID_ALONG x GRID_ACROSS points, GRID_STEP apart, centred
+# on the box (its size does not scale the grid: the MLP sees metres around the box).
 GRID_ALONG = 13  # +-3.0 m: a 3.9 m car and 1 m beyond each end
 GRID_ACROSS = 7  # +-1.5 m
 GRID_STEP = 0.5
@@ -104,12 +105,13 @@ def sample_box_grid(maps: torch.Tensor, boxes: torch.Tensor, grid: VoxelGrid) ->
 
 
 class BoxRefiner(nn.Module):
-    """Maps ``(B, C, H, W)`` and boxes -> refinement residuals.
+    """One sample's maps and boxes -> refinement residuals.
 
-    ``C`` is the spatial map's channels, plus the RPN's concatenated block features (upsampled
-    to the map's size) with ``refine_rpn_features``. Per grid point a shared linear layer
-    reduces the ``C`` samples to ``refine_channels``; an MLP over all points, the box's size
-    against the anchor and the direction of the sensor in the box frame gives the 7 residuals.
+    ``in_channels`` is the spatial map's channels, plus the RPN's concatenated block features
+    with ``refine_rpn_features`` (each map sampled at its own resolution). Per grid point a
+    shared linear layer reduces the samples to ``refine_channels``; an MLP over all points, the
+    box's size against the anchor and the direction of the sensor in the box frame gives the 7
+    residuals.
     """
 
     def __init__(self, config: DetectorConfig, in_channels: int) -> None:

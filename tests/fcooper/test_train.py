@@ -36,6 +36,7 @@ def test_train_resume_and_evaluate(tmp_path: Path) -> None:
     assert seen == [1, 2, 3, 4]
     rows = [json.loads(line) for line in (config.out / "log.jsonl").read_text().splitlines()]
     assert [r["step"] for r in rows if "val_ap" in r] == [2, 4]
+    assert all(r["refine"] >= 0 for r in rows)  # tiny has a box refiner; its term is logged
     assert result.manifest["command"] == "pytest" and result.manifest["preset"] == "tiny"
     assert load_detector(result.weights).sha256 == result.manifest["sha256"]
 
