@@ -34,14 +34,6 @@ OUT = Path(__file__).parent / "results" / "edge_speed"
 # -------------------------------------------------------------------------------------------
 
 
-def _refine(det: Detector, maps: list[torch.Tensor], boxes: torch.Tensor) -> torch.Tensor:
-    """What ``detect`` does after NMS: the preset's passes of the box refiner."""
-    assert det.refiner is not None
-    for _ in range(det.config.refine_passes):
-        boxes = det.refiner.refine(maps, boxes)
-    return boxes
-
-
 def _rows(det: Detector, config: SimConfig, repeats: int) -> list[dict[str, object]]:
     _, frames, _ = next(iter(simulate_frames(config)))
     ids = sorted(frames)
@@ -55,7 +47,6 @@ def _rows(det: Detector, config: SimConfig, repeats: int) -> list[dict[str, obje
     warps = list(zip(maps[1:], links, strict=True))
     with torch.inference_mode():
         fused = vff(tables[0], senders, grid, TOL).table
-    with torch.inference_mode():
         boxes = det.detect(maps[:1])[0].boxes
         refine_maps = det.rpn_maps(maps[:1])[2][0]
     rows: list[dict[str, object]] = []
@@ -78,7 +69,7 @@ def _rows(det: Detector, config: SimConfig, repeats: int) -> list[dict[str, obje
                 }
             )
             if det.refiner is not None:
-                rows[-1]["refine_ms"] = median_ms(lambda: _refine(det, refine_maps, boxes), repeats)
+                rows[-1]["refine_ms"] = median_ms(lambda: det.refine(refine_maps, boxes), repeats)
     return rows
 
 

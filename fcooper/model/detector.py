@@ -159,11 +159,16 @@ class Detector(nn.Module):
             kept, kept_scores = nms_vote(
                 boxes, s[keep], cfg.nms_iou, cfg.vote_iou, cfg.max_detections
             )
-            if self.refiner is not None:
-                for _ in range(cfg.refine_passes):
-                    kept = self.refiner.refine(m, kept)
-            out.append(Detections(kept, kept_scores))
+            out.append(Detections(self.refine(m, kept), kept_scores))
         return out
+
+    def refine(self, maps: Sequence[torch.Tensor], boxes: torch.Tensor) -> torch.Tensor:
+        """The preset's ``refine_passes`` of the box refiner over one sample's ``boxes (N, 7)``
+        (``maps`` as :meth:`rpn_maps` gives them); the boxes as they are without a refiner."""
+        if self.refiner is not None:
+            for _ in range(self.config.refine_passes):
+                boxes = self.refiner.refine(maps, boxes)
+        return boxes
 
     def forward(self, clouds: Sequence[torch.Tensor]) -> list[Detections]:
         """Single-vehicle detection of each cloud ``(N_b, 4)`` (no fusion)."""
