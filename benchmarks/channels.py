@@ -11,14 +11,14 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-from fcooper.channels import channel_range, top_k
 from fcooper.cooperative import CooperativeDetector, FusionSettings
-from fcooper.datasets import DataSpec, scene_set
-from fcooper.evaluate import eval_frames, overall_ap
-from fcooper.machine import benchmark_options, machine_info, run_benchmark, write_results
+from fcooper.lab.datasets import DataSpec, scene_set
+from fcooper.lab.evaluate import eval_frames, overall_ap
+from fcooper.lab.machine import benchmark_options, machine_info, run_benchmark, write_results
+from fcooper.lab.report import percent
+from fcooper.lab.samples import GroundTruth
 from fcooper.model.weights import load_detector
-from fcooper.report import percent
-from fcooper.samples import GroundTruth
+from fcooper.reducers import channel_range, top_k
 
 # --- configuration -------------------------------------------------------------------------
 WEIGHTS = Path("fcooper/weights/lite.pt")

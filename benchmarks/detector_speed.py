@@ -15,7 +15,13 @@ from pathlib import Path
 
 import torch
 
-from fcooper.machine import benchmark_options, machine_info, median_ms, run_benchmark, write_results
+from fcooper.lab.machine import (
+    benchmark_options,
+    machine_info,
+    median_ms,
+    run_benchmark,
+    write_results,
+)
 from fcooper.model import Detector, get_preset
 from fcooper.sim import SimConfig, simulate_frames
 

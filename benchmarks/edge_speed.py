@@ -16,7 +16,13 @@ import torch
 
 from fcooper.fusion import sff, vff
 from fcooper.geometry import pose_to_matrix, relative_transform
-from fcooper.machine import benchmark_options, machine_info, median_ms, run_benchmark, write_results
+from fcooper.lab.machine import (
+    benchmark_options,
+    machine_info,
+    median_ms,
+    run_benchmark,
+    write_results,
+)
 from fcooper.model import Detector, get_preset
 from fcooper.model.weights import load_detector
 from fcooper.sim import SimConfig, simulate_frames

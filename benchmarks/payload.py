@@ -25,7 +25,6 @@ import matplotlib.pyplot as plt
 import numpy as np
 import torch
 
-from fcooper.channels import channel_range, top_k
 from fcooper.codec import (
     BoxesPayload,
     Payload,
@@ -36,16 +35,22 @@ from fcooper.codec import (
     decode,
     encode,
 )
-from fcooper.datasets import DataSpec, scene_set
-from fcooper.evaluate import EvalFrame, overall_ap
 from fcooper.fusion import late_boxes, raw_points, sff, vff
 from fcooper.geometry import pose_to_matrix, relative_transform
-from fcooper.machine import benchmark_options, machine_info, median_ms, run_benchmark, write_results
+from fcooper.lab.datasets import DataSpec, scene_set
+from fcooper.lab.evaluate import EvalFrame, overall_ap
+from fcooper.lab.machine import (
+    benchmark_options,
+    machine_info,
+    median_ms,
+    run_benchmark,
+    write_results,
+)
+from fcooper.lab.report import percent
+from fcooper.lab.samples import GroundTruth, Sample
 from fcooper.model import Detections, Detector
 from fcooper.model.weights import load_detector
-from fcooper.reducers import foreground_mask, select_cells, select_voxels
-from fcooper.report import percent
-from fcooper.samples import GroundTruth, Sample
+from fcooper.reducers import channel_range, foreground_mask, select_cells, select_voxels, top_k
 
 # --- configuration -------------------------------------------------------------------------
 WEIGHTS = Path("fcooper/weights/lite.pt")

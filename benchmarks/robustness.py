@@ -25,12 +25,12 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
 from fcooper.cooperative import CooperativeDetector, FusionSettings
-from fcooper.datasets import DataSpec, scene_set
-from fcooper.evaluate import eval_frames, overall_ap
-from fcooper.machine import benchmark_options, machine_info, run_benchmark, write_results
+from fcooper.lab.datasets import DataSpec, scene_set
+from fcooper.lab.evaluate import eval_frames, overall_ap
+from fcooper.lab.machine import benchmark_options, machine_info, run_benchmark, write_results
+from fcooper.lab.report import percent
+from fcooper.lab.samples import GroundTruth, Sample, make_samples
 from fcooper.model.weights import load_detector
-from fcooper.report import percent
-from fcooper.samples import GroundTruth, Sample, make_samples
 from fcooper.voxel import VoxelGrid
 
 # --- configuration -------------------------------------------------------------------------

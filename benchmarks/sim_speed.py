@@ -12,7 +12,7 @@ import statistics
 import time
 from pathlib import Path
 
-from fcooper.machine import benchmark_options, machine_info, run_benchmark, write_results
+from fcooper.lab.machine import benchmark_options, machine_info, run_benchmark, write_results
 from fcooper.sim import LIDARS, SCENARIOS, SimConfig, simulate_frames
 
 # --- configuration -------------------------------------------------------------------------

@@ -18,9 +18,9 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from fcooper.evaluate import frame_ap
-from fcooper.machine import benchmark_options, run_benchmark, write_results
-from fcooper.report import percent, run_evaluation, visibility
+from fcooper.lab.evaluate import frame_ap
+from fcooper.lab.machine import benchmark_options, run_benchmark, write_results
+from fcooper.lab.report import percent, run_evaluation, visibility
 
 # --- configuration -------------------------------------------------------------------------
 WEIGHTS = Path("fcooper/weights/lite.pt")

@@ -113,9 +113,9 @@ def inspect(
     ] = 70.0,
 ) -> None:
     """Summarise a frame directory and draw a bird's-eye view of one capture."""
-    from fcooper.bev import plot_bev
     from fcooper.frames import open_frames
-    from fcooper.inspection import DEFAULT_MIN_POINTS, summarize
+    from fcooper.lab.bev import plot_bev
+    from fcooper.lab.inspection import DEFAULT_MIN_POINTS, summarize
 
     threshold = DEFAULT_MIN_POINTS if min_points is None else min_points
     source = open_frames(directory)
@@ -212,8 +212,8 @@ def train(
 ) -> None:
     """Train the detector on simulated scenes (simulated first, from the train seeds)."""
 
-    from fcooper.train import TrainConfig
-    from fcooper.train import train as run_training
+    from fcooper.lab.train import TrainConfig
+    from fcooper.lab.train import train as run_training
 
     _set_threads(threads)
     config = TrainConfig(
@@ -277,7 +277,7 @@ def evaluate(
     threads: ThreadsOption = None,
 ) -> None:
     """AP@0.7 / @0.5 (BEV and 3D), near/far, per scenario and sensor (DESIGN.md §10)."""
-    from fcooper.report import run_evaluation
+    from fcooper.lab.report import run_evaluation
 
     _set_threads(threads)
     with _progress() as progress:
@@ -316,11 +316,11 @@ def rank_channels_command(
     threads: ThreadsOption = None,
 ) -> None:
     """Rank the spatial channels by their effect on the detection loss (val split)."""
-    from fcooper.channels import rank_channels
-    from fcooper.datasets import DataSpec, scene_set
-    from fcooper.inspection import DEFAULT_MIN_POINTS
+    from fcooper.lab.channels import rank_channels
+    from fcooper.lab.datasets import DataSpec, scene_set
+    from fcooper.lab.inspection import DEFAULT_MIN_POINTS
+    from fcooper.lab.samples import GroundTruth
     from fcooper.model.weights import load_detector, update_manifest
-    from fcooper.samples import GroundTruth
 
     _set_threads(threads)
     loaded = load_detector(weights)

@@ -1,6 +1,7 @@
 """Payload reducers a vehicle applies before upload (combinable; the codec then quantises).
 
-- channel selection (SFF): see :mod:`fcooper.channels` — a range or the ranked top-k;
+- channel selection (SFF): :func:`channel_range` (a range such as the paper's 55-99) or
+  :func:`top_k` of the ranking that ``fcooper rank-channels`` stores in the weights' manifest;
 - foreground selection (VFF and SFF): keep only the BEV cells where the vehicle's *own* RPN sees
   something at a low score, dilated by a margin — the cheap importance mask of Where2comm's
   confidence maps. A neighbour's features matter where an object may be: elsewhere they are
@@ -11,12 +12,14 @@ Masks are over the detector's BEV grid ``(ny, nx)`` in the sender's LiDAR frame.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import torch
 from torch.nn import functional
 
 from fcooper.model import Detector, VoxelFeatures
 
-__all__ = ["foreground_mask", "select_cells", "select_voxels"]
+__all__ = ["channel_range", "foreground_mask", "select_cells", "select_voxels", "top_k"]
 
 
 @torch.no_grad()
@@ -45,3 +48,13 @@ def select_voxels(table: VoxelFeatures, mask: torch.Tensor) -> VoxelFeatures:
 def select_cells(spatial: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     """``spatial (S, ny, nx)`` with every cell outside ``mask`` zeroed (a new tensor)."""
     return spatial * mask[None].to(spatial.dtype)
+
+
+def top_k(ranking: Sequence[int], k: int) -> tuple[int, ...]:
+    """The ``k`` most important channels, in increasing index order (the order they are sent)."""
+    return tuple(sorted(ranking[:k]))
+
+
+def channel_range(first: int, last: int) -> tuple[int, ...]:
+    """Channels ``first..last`` inclusive, like the paper's 55-99."""
+    return tuple(range(first, last + 1))

@@ -7,11 +7,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from fcooper.channels import channel_range, rank_channels, top_k
 from fcooper.frames import Frame
+from fcooper.lab.channels import rank_channels
+from fcooper.lab.samples import Sample
 from fcooper.model import Detector, get_preset
 from fcooper.model.weights import load_detector, save_weights, update_manifest
-from fcooper.samples import Sample
+from fcooper.reducers import channel_range, top_k
 
 
 def _sample(seed: int) -> Sample:

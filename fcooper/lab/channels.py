@@ -3,7 +3,8 @@
 A channel's importance is how much the detection loss on held-out samples grows when that
 channel of the spatial map is zeroed (the value "not sent" takes in SFF for a receiver that
 has no features there). The ranking is stored in the weights' manifest under
-``channel_ranking`` (most important first), so that a vehicle can send the top-k.
+``channel_ranking`` (most important first), so that a vehicle can send the top-k
+(:func:`fcooper.reducers.top_k`).
 """
 
 from __future__ import annotations
@@ -12,10 +13,10 @@ from collections.abc import Callable, Sequence
 
 import torch
 
+from fcooper.lab.samples import Sample
 from fcooper.model import Detector, assign_targets, detection_loss
-from fcooper.samples import Sample
 
-__all__ = ["channel_range", "rank_channels", "top_k"]
+__all__ = ["rank_channels"]
 
 
 @torch.no_grad()
@@ -56,13 +57,3 @@ def rank_channels(
             progress(c + 1, cfg.spatial_channels)
     order = sorted(range(cfg.spatial_channels), key=lambda c: (-increase[c], c))
     return order, [increase[c] for c in order]
-
-
-def top_k(ranking: Sequence[int], k: int) -> tuple[int, ...]:
-    """The ``k`` most important channels, in increasing index order (the order they are sent)."""
-    return tuple(sorted(ranking[:k]))
-
-
-def channel_range(first: int, last: int) -> tuple[int, ...]:
-    """Channels ``first..last`` inclusive, like the paper's 55-99."""
-    return tuple(range(first, last + 1))

@@ -7,7 +7,7 @@ import math
 import numpy as np
 
 from fcooper.frames import Frame, Label, PoseNoise
-from fcooper.samples import GroundTruth, make_samples, receiver_truth
+from fcooper.lab.samples import GroundTruth, make_samples, receiver_truth
 from fcooper.voxel import VoxelGrid
 
 GRID = VoxelGrid((-30.0, -30.0, -3.0), (30.0, 30.0, 1.0), (0.5, 0.5, 2.0))

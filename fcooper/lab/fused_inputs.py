@@ -30,8 +30,8 @@ from fcooper.geometry import (
     transform_boxes,
     transform_points,
 )
+from fcooper.lab.samples import GroundTruth, Sample, receiver_truth
 from fcooper.model import Detector
-from fcooper.samples import GroundTruth, Sample, receiver_truth
 
 __all__ = ["TrainInput", "make_train_input"]
 

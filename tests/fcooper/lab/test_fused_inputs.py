@@ -6,9 +6,9 @@ import numpy as np
 import torch
 
 from fcooper.frames import Frame, Label
-from fcooper.fused_inputs import TrainInput, make_train_input
+from fcooper.lab.fused_inputs import TrainInput, make_train_input
+from fcooper.lab.samples import Sample
 from fcooper.model import Detector, get_preset
-from fcooper.samples import Sample
 
 
 def _car_points(x: float, y: float, seed: int) -> np.ndarray:

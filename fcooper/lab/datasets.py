@@ -21,7 +21,7 @@ from pathlib import Path
 
 from fcooper.errors import ConfigError
 from fcooper.frames import FrameSource, open_frames
-from fcooper.samples import GroundTruth, Sample, make_samples
+from fcooper.lab.samples import GroundTruth, Sample, make_samples
 from fcooper.sim import LIDARS, SCENARIOS, SimConfig, simulate, split_seeds
 from fcooper.voxel import VoxelGrid
 

@@ -3,7 +3,7 @@
 For every receiver sample of a split, the detector's boxes are matched against two ground
 truths at once — the cars the receiver itself sees (``own``) and those any connected vehicle
 sees (``cooperative``) — with rotated BEV IoU and 3D IoU at 0.7 and 0.5. Detections of a group
-(scenario x sensor x range) are ranked globally and AP is computed by :mod:`fcooper.metrics`.
+(scenario x sensor x range) are ranked globally and AP is computed by :mod:`fcooper.lab.metrics`.
 Ranges: ``near`` is a ground-truth (or unmatched detection) centre closer than 20 m to the
 receiver in BEV, ``far`` the rest, as in the paper's Table 1.
 """
@@ -19,9 +19,9 @@ import numpy.typing as npt
 
 from fcooper.cooperative import FUSION_MODES, CooperativeDetector
 from fcooper.geometry import bev_iou_paired, wrap_angle
-from fcooper.metrics import IOU_FUNCTIONS, average_precision, match_frame
+from fcooper.lab.metrics import IOU_FUNCTIONS, average_precision, match_frame
+from fcooper.lab.samples import Sample
 from fcooper.model import Detector
-from fcooper.samples import Sample
 
 __all__ = [
     "FUSION_MODES",

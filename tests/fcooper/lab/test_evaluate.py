@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from fcooper.evaluate import EvalFrame, localisation_errors
+from fcooper.lab.evaluate import EvalFrame, localisation_errors
 
 
 def _frame(det: list[list[float]], gt: list[list[float]], lidar: str = "vlp16") -> EvalFrame:

@@ -10,19 +10,19 @@ from pathlib import Path
 from typing import Any
 
 from fcooper.cooperative import FUSION_MODES, CooperativeDetector
-from fcooper.datasets import DataSpec, scene_set
 from fcooper.errors import ConfigError
-from fcooper.evaluate import (
+from fcooper.lab.datasets import DataSpec, scene_set
+from fcooper.lab.evaluate import (
     APRow,
     EvalFrame,
     compute_ap_table,
     detect_sample,
     localisation_errors,
 )
-from fcooper.inspection import DEFAULT_MIN_POINTS
-from fcooper.machine import machine_info
+from fcooper.lab.inspection import DEFAULT_MIN_POINTS
+from fcooper.lab.machine import machine_info
+from fcooper.lab.samples import GroundTruth
 from fcooper.model.weights import load_detector
-from fcooper.samples import GroundTruth
 
 __all__ = ["EvalReport", "percent", "run_evaluation", "visibility"]
 

@@ -3,7 +3,8 @@
 Data: frame directories (DESIGN.md §4). By default ``train`` simulates them itself from the
 train seeds of :mod:`fcooper.sim.splits` into ``OUT/data`` (once; an existing complete scene is
 reused), so a run needs nothing but this repository. Each sample is one receiver at one capture
-(:mod:`fcooper.samples`), with its neighbours attached so that fused training can reuse the loop.
+(:mod:`fcooper.lab.samples`), with its neighbours attached so that fused training can reuse the
+loop.
 
 Outputs in ``OUT``: ``checkpoint.pt`` (model + optimiser + step, for ``--resume``), ``log.jsonl``
 and ``log.csv`` (loss terms, learning rate, validation AP), and the final weights ``PRESET.pt``
@@ -24,15 +25,15 @@ from typing import Any
 import numpy as np
 import torch
 
-from fcooper.datasets import DataSpec, scene_set
 from fcooper.errors import ConfigError
-from fcooper.evaluate import quick_ap
-from fcooper.fused_inputs import make_train_input
 from fcooper.geometry import bev_iou
+from fcooper.lab.datasets import DataSpec, scene_set
+from fcooper.lab.evaluate import quick_ap
+from fcooper.lab.fused_inputs import make_train_input
+from fcooper.lab.samples import GroundTruth
 from fcooper.model import Detector, assign_targets, detection_loss, get_preset
 from fcooper.model.refine import refinement_loss
 from fcooper.model.weights import init_from, save_weights
-from fcooper.samples import GroundTruth
 
 __all__ = ["TRAIN_MODES", "TrainConfig", "TrainResult", "train"]
 

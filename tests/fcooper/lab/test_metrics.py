@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from fcooper.metrics import average_precision, match_frame
+from fcooper.lab.metrics import average_precision, match_frame
 
 
 def _reference_ap(scores: np.ndarray, tp: np.ndarray, num_gt: int) -> float:

@@ -6,8 +6,8 @@ from pathlib import Path
 
 import pytest
 
-from fcooper.datasets import DataSpec
 from fcooper.errors import ConfigError
+from fcooper.lab.datasets import DataSpec
 from fcooper.sim import split_seeds
 
 

@@ -10,9 +10,9 @@ from pathlib import Path
 import pytest
 
 from fcooper.errors import ConfigError
+from fcooper.lab.report import run_evaluation
+from fcooper.lab.train import TrainConfig, train
 from fcooper.model.weights import load_detector
-from fcooper.report import run_evaluation
-from fcooper.train import TrainConfig, train
 
 
 @pytest.mark.slow

@@ -1,0 +1,14 @@
+"""The offline lab: everything that trains, evaluates and inspects the runtime core.
+
+Nothing in the runtime core (``geometry``, ``frames``, ``voxel``, ``model``, ``fusion``,
+``codec``, ``reducers``, ``vehicle``, ``edge``, ``cooperative``) imports this package; the
+lab imports the core. Modules:
+
+- ``samples``, ``datasets``: receiver samples and their ground truth (DESIGN.md §10), simulated
+  splits cached on disk;
+- ``fused_inputs``, ``train``: fused training (every mode, one set of weights);
+- ``metrics``, ``evaluate``, ``report``: the evaluation protocol and ``fcooper evaluate``;
+- ``channels``: spatial channel ranking (``fcooper rank-channels``);
+- ``inspection``, ``bev``: what a frame directory holds and its bird's-eye view;
+- ``machine``: the machine a measurement ran on and the benchmark scripts' plumbing.
+"""
