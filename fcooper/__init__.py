@@ -5,8 +5,27 @@ IoU), ``frames`` (frame directories on disk), ``sim`` (the multi-vehicle LiDAR s
 ``inspection`` and ``bev`` (what a scene holds, and its bird's-eye view).
 """
 
-from fcooper.errors import ConfigError, FCooperError, FrameError, SimError
+from fcooper.errors import (
+    CodecError,
+    ConfigError,
+    FCooperError,
+    FrameError,
+    InputError,
+    ModelMismatch,
+    SimError,
+    WeightsError,
+)
 
-__all__ = ["ConfigError", "FCooperError", "FrameError", "SimError", "__version__"]
+__all__ = [
+    "CodecError",
+    "ConfigError",
+    "FCooperError",
+    "FrameError",
+    "InputError",
+    "ModelMismatch",
+    "SimError",
+    "WeightsError",
+    "__version__",
+]
 
 __version__ = "0.1.0"

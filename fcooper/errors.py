@@ -5,7 +5,10 @@ each CLI maps them to an exit code in one place and the edge maps them to HTTP s
 place::
 
     FCooperError
-     ├── CodecError       a wire frame breaks the format or the receiver's limits
+     ├── InputError       data handed to the vehicle/edge seam is invalid (non-finite points
+     │    │               or pose, a payload that is not one): ``field`` names what
+     │    └── CodecError  a wire frame breaks the format or the receiver's limits
+     ├── ModelMismatch    a payload was made by another model, grid or channel count (409)
      ├── FrameError       a frame directory or file on disk is missing or malformed
      ├── ConfigError      an option or configuration value is out of range
      ├── SimError         the simulator cannot build the requested scene
@@ -16,7 +19,16 @@ from __future__ import annotations
 
 from pathlib import Path
 
-__all__ = ["CodecError", "ConfigError", "FCooperError", "FrameError", "SimError", "WeightsError"]
+__all__ = [
+    "CodecError",
+    "ConfigError",
+    "FCooperError",
+    "FrameError",
+    "InputError",
+    "ModelMismatch",
+    "SimError",
+    "WeightsError",
+]
 
 
 class FCooperError(Exception):
@@ -36,18 +48,39 @@ class FrameError(FCooperError):
         super().__init__(f"{self.path}: {problem}")
 
 
-class CodecError(FCooperError):
-    """A wire frame cannot be encoded or decoded (DESIGN.md §7).
+class InputError(FCooperError):
+    """Data handed to the seam (:mod:`fcooper.vehicle`, :mod:`fcooper.edge`) is invalid.
 
-    ``field`` is the wire key or stage at fault (``"feats"``, ``"body"``, ``"compression"``, ...), a
-    short fixed word fit for a metric label; the message starts with it, e.g.
-    ``feats: 1234 bytes, expected N*C*2 = 1200 for N=100, C=6, f16``.
+    ``field`` is the input at fault (``"points"``, ``"pose"``, ``"kind"``, ...), a short fixed word
+    fit for a metric label; the message starts with it, e.g. ``points: 3 non-finite values``.
     """
 
     def __init__(self, field: str, problem: str) -> None:
         self.field = field
         self.problem = problem
         super().__init__(f"{field}: {problem}")
+
+
+class CodecError(InputError):
+    """A wire frame cannot be encoded or decoded (DESIGN.md §7).
+
+    ``field`` is the wire key or stage at fault (``"feats"``, ``"body"``, ``"compression"``, ...);
+    the message starts with it, e.g. ``feats: 1234 bytes, expected N*C*2 = 1200 for N=100, C=6,
+    f16``.
+    """
+
+
+class ModelMismatch(FCooperError):
+    """A payload was produced by another model than the one asked to use it (the paper's "same
+    model" assumption, DESIGN.md §5): another weights hash, grid or channel count. The edge
+    answers 409. ``field`` names the part that differs (``"model"``, ``"grid"``, ``"channels"``).
+    """
+
+    def __init__(self, field: str, expected: object, got: object) -> None:
+        self.field = field
+        self.expected = expected
+        self.got = got
+        super().__init__(f"{field}: this detector expects {expected}, the frame has {got}")
 
 
 class ConfigError(FCooperError):

@@ -2,8 +2,9 @@
 
     points (N, 4) --voxelize--> VoxelSet --voxel_features--> VoxelFeatures (V, C)   <- VFF ships
         --spatial_features--> spatial map (B, S, H, W)                               <- SFF ships
-        --detect--> Detections (boxes, scores)     RPN, NMS, voting, then box refinement if the
-                                                   preset has it (fcooper.model.refine)
+        --rpn_maps--> scores, residuals --postprocess--> Detections     decode, NMS, voting
+        --refine--> Detections                          box refinement if the preset has it
+    (``detect`` = rpn_maps + postprocess + refine, for callers that need not time them)
 
 All tensors are in the LiDAR frame of the vehicle the features are expressed in (the receiver's
 after fusion). The detector takes its device from its parameters; inputs are moved to it.
@@ -144,23 +145,33 @@ class Detector(nn.Module):
         maps = [[spatial[i], features[i]] if with_rpn else [spatial[i]] for i in range(b)]
         return scores, deltas, maps
 
-    def detect(self, spatial: torch.Tensor) -> list[Detections]:
-        """RPN, decoding, score threshold, rotated NMS, box voting (if vote_iou) and box
-        refinement (if refine_channels), per map."""
-        scores, deltas, maps = self.rpn_maps(spatial)
+    def postprocess(self, scores: torch.Tensor, deltas: torch.Tensor) -> list[Detections]:
+        """Score logits ``(B, K)`` and residuals ``(B, K, 7)`` (:meth:`rpn_maps`) -> per sample
+        the boxes decoded against the anchors, score threshold, rotated NMS and box voting (if
+        ``vote_iou``): at most ``max_detections`` boxes, LiDAR frame, highest score first."""
         out = []
         cfg = self.config
-        for s, d, m in zip(torch.sigmoid(scores), deltas, maps, strict=True):
+        for s, d in zip(torch.sigmoid(scores), deltas, strict=True):
             keep = torch.nonzero(s >= cfg.score_threshold).squeeze(1)
             keep = keep[torch.argsort(s[keep], descending=True, stable=True)][
                 : 4 * cfg.max_detections
             ]
             boxes = decode_boxes(d[keep], self.anchors[keep])
-            kept, kept_scores = nms_vote(
-                boxes, s[keep], cfg.nms_iou, cfg.vote_iou, cfg.max_detections
+            out.append(
+                Detections(
+                    *nms_vote(boxes, s[keep], cfg.nms_iou, cfg.vote_iou, cfg.max_detections)
+                )
             )
-            out.append(Detections(self.refine(m, kept), kept_scores))
         return out
+
+    def detect(self, spatial: torch.Tensor) -> list[Detections]:
+        """:meth:`rpn_maps`, :meth:`postprocess` and :meth:`refine` in one call, per map (the
+        seam, :mod:`fcooper.edge`, calls them one by one to time each)."""
+        scores, deltas, maps = self.rpn_maps(spatial)
+        kept = self.postprocess(scores, deltas)
+        return [
+            Detections(self.refine(m, d.boxes), d.scores) for m, d in zip(maps, kept, strict=True)
+        ]
 
     def refine(self, maps: Sequence[torch.Tensor], boxes: torch.Tensor) -> torch.Tensor:
         """The preset's ``refine_passes`` of the box refiner over one sample's ``boxes (N, 7)``

@@ -28,6 +28,7 @@ from fcooper.model.detector import Detector
 from fcooper.voxel import point_feature_scale
 
 __all__ = [
+    "SHIPPED_WEIGHTS",
     "InitRecord",
     "LoadedWeights",
     "config_record",
@@ -38,6 +39,11 @@ __all__ = [
     "save_weights",
     "update_manifest",
 ]
+
+
+# The weights that ship inside the package (``fcooper train`` wrote them; recipe in lite.json):
+# found from the installed package, whatever the current directory.
+SHIPPED_WEIGHTS = Path(__file__).resolve().parents[1] / "weights" / "lite.pt"
 
 
 def file_sha256(path: Path) -> str:
