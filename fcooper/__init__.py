@@ -11,7 +11,7 @@ from fcooper.errors import (
     FCooperError,
     FrameError,
     InputError,
-    ModelMismatch,
+    ModelMismatchError,
     SimError,
     WeightsError,
 )
@@ -22,7 +22,7 @@ __all__ = [
     "FCooperError",
     "FrameError",
     "InputError",
-    "ModelMismatch",
+    "ModelMismatchError",
     "SimError",
     "WeightsError",
     "__version__",

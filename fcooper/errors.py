@@ -8,7 +8,7 @@ place::
      ├── InputError       data handed to the vehicle/edge seam is invalid (non-finite points
      │    │               or pose, a payload that is not one): ``field`` names what
      │    └── CodecError  a wire frame breaks the format or the receiver's limits
-     ├── ModelMismatch    a payload was made by another model, grid or channel count (409)
+     ├── ModelMismatchError    a payload was made by another model, grid or channel count (409)
      ├── FrameError       a frame directory or file on disk is missing or malformed
      ├── ConfigError      an option or configuration value is out of range
      ├── SimError         the simulator cannot build the requested scene
@@ -25,7 +25,7 @@ __all__ = [
     "FCooperError",
     "FrameError",
     "InputError",
-    "ModelMismatch",
+    "ModelMismatchError",
     "SimError",
     "WeightsError",
 ]
@@ -70,7 +70,7 @@ class CodecError(InputError):
     """
 
 
-class ModelMismatch(FCooperError):
+class ModelMismatchError(FCooperError):
     """A payload was produced by another model than the one asked to use it (the paper's "same
     model" assumption, DESIGN.md §5): another weights hash, grid or channel count. The edge
     answers 409. ``field`` names the part that differs (``"model"``, ``"grid"``, ``"channels"``).

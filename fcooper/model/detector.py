@@ -158,9 +158,7 @@ class Detector(nn.Module):
             ]
             boxes = decode_boxes(d[keep], self.anchors[keep])
             out.append(
-                Detections(
-                    *nms_vote(boxes, s[keep], cfg.nms_iou, cfg.vote_iou, cfg.max_detections)
-                )
+                Detections(*nms_vote(boxes, s[keep], cfg.nms_iou, cfg.vote_iou, cfg.max_detections))
             )
         return out
 
