@@ -1,8 +1,17 @@
-"""F-Cooper edge: the shared core that every vehicle and the edge server run.
+"""F-Cooper edge: the shared core that every vehicle and the edge server run ("same model").
 
-Subpackages and modules follow the paper's stages (see DESIGN.md §2): ``geometry`` (poses, boxes,
-IoU), ``frames`` (frame directories on disk), ``sim`` (the multi-vehicle LiDAR simulator),
-``inspection`` and ``bev`` (what a scene holds, and its bird's-eye view).
+The runtime core, what a vehicle and the edge execute (none of it imports the lab):
+
+- ``geometry``: poses, SE(3), box formats, rotated IoU; ``frames``: frame directories on disk;
+- ``voxel``: points -> voxels; ``model``: the VoxelNet-style detector, stage by stage;
+- ``fusion``: VFF, SFF, raw and late fusion as tensor functions; ``reducers``: channel and
+  foreground selection; ``codec``: wire format v1;
+- the seam: ``vehicle`` (points -> payload) and ``edge`` (payloads -> boxes, who was fused
+  and why), and ``cooperative`` (both, over the codec, for frames on disk);
+- ``errors``: the error tree every boundary maps once.
+
+Beside it: ``sim`` (the multi-vehicle LiDAR simulator), ``lab`` (the offline lab: samples,
+datasets, training, evaluation, reports, inspection) and ``cli`` (the ``fcooper`` command).
 """
 
 from fcooper.errors import (

@@ -1,120 +1,106 @@
-"""Cooperative detection for one receiver: the detector's stages with fusion cut in between.
+"""Cooperative detection for one receiver from frames on disk: the seam, end to end, offline.
 
-This is what the edge runs per receiver (and what evaluation runs offline), paper Fig. 3:
+What the edge runs per receiver, and what evaluation runs (paper Fig. 3): every vehicle's frame
+goes through :func:`fcooper.vehicle.extract`, is encoded and decoded as a real wire frame
+(:mod:`fcooper.codec`), and the edge's :func:`fcooper.edge.fuse_and_detect` fuses the
+receiver's payload with its neighbours'. So the AP evaluation publishes is the AP of the code
+that serves. Modes:
 
-- ``none``: the receiver's own cloud only;
-- ``vff``: every vehicle's voxel features, fused in the receiver grid, then middle + RPN;
-- ``sff``: every vehicle's spatial map, fused in the receiver grid, then RPN;
-- ``raw``: all clouds moved into the receiver frame, then the whole detector (Cooper);
-- ``late``: every vehicle's own detections moved into the receiver frame, those inside its
-  detection range merged by NMS and box voting (the preset's ``vote_iou``).
+- ``none``: the receiver's own voxel features only;
+- ``vff`` / ``sff`` / ``raw`` / ``late``: voxel features / spatial maps / points / boxes of
+  every vehicle, fused at the edge.
 
-Neighbours are aligned with the poses the vehicles *believe* (``Frame.pose``), as an edge
-would; those farther than ``comm_range`` or captured more than ``max_skew`` apart are skipped
-(DESIGN.md §6), and so, with a pose gate set, is every neighbour when the receiver's or its own
-reported pose accuracy (``Frame.pose_noise`` sigmas) is worse than the gate.
+The neighbours' payloads may be reduced as a vehicle would (``channels``, ``foreground``); the
+receiver's own payload is always whole — a vehicle that wants its own detections from the edge
+uploads all it has. Each vehicle reports the pose it *believes* (``Frame.pose``) and, where the
+frame knows it, its GPS/IMU sigma (``Frame.pose_noise``) for the edge's pose gate.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
 
-import numpy as np
-import torch
-
+from fcooper.codec import WireFrame, decode, encode
+from fcooper.edge import EdgeResult, FusionSettings, fuse_and_detect
 from fcooper.errors import ConfigError
 from fcooper.frames import Frame
-from fcooper.fusion import late_boxes, raw_points, sff, vff
-from fcooper.geometry import pose_to_matrix, relative_transform
 from fcooper.model import Detections, Detector
+from fcooper.vehicle import extract
 
 __all__ = ["FUSION_MODES", "CooperativeDetector", "FusionSettings"]
 
 FUSION_MODES = ("none", "vff", "sff", "raw", "late")
-
-
-@dataclass(frozen=True)
-class FusionSettings:
-    """Knobs of the fusion step.
-
-    tol:        VFF boundary tolerance in metres (paper §3.1 cases b-d).
-    channels:   SFF channels sent (None = all), as indices into the spatial map.
-    comm_range: neighbours farther than this (metres, believed poses) are not fused.
-    max_skew:   neighbours captured more than this many seconds apart are not fused.
-    pose_gate:  (metres, degrees) or None: a neighbour is not fused when its reported pose
-                sigma or the receiver's exceeds either; beyond 0.2-0.5 m or 0.5-1 degree
-                (by sensor), fusion is worse than the single vehicle (robustness.md).
-    """
-
-    tol: float = 0.1
-    channels: tuple[int, ...] | None = None
-    comm_range: float = 100.0
-    max_skew: float = 0.05
-    pose_gate: tuple[float, float] | None = None
+_KIND = {"none": "voxel", "vff": "voxel", "sff": "spatial", "raw": "points", "late": "boxes"}
 
 
 class CooperativeDetector:
-    """A :class:`Detector` plus the fusion modes, for one receiver and its neighbours."""
+    """A :class:`Detector` plus the fusion modes, for one receiver and its neighbours.
 
-    def __init__(self, detector: Detector, settings: FusionSettings | None = None) -> None:
+    settings:   the edge's fusion settings (tolerance, range, skew, pose gate).
+    channels:   SFF channels the neighbours send (None: all).
+    foreground: neighbours send only the cells near their own RPN's hits (VFF, SFF).
+    dtype:      feature encoding on the wire (``f32`` is exact; ``f16``, ``u8`` as a vehicle
+                would send); ``codec=False`` hands the payloads over without encoding them,
+                where the codec would only cost time.
+    model_id:   the ``model`` field of the frames (``LoadedWeights.model_id``; default
+                ``<preset>:offline``), checked by the edge.
+    """
+
+    def __init__(
+        self,
+        detector: Detector,
+        settings: FusionSettings | None = None,
+        *,
+        channels: Sequence[int] | None = None,
+        foreground: bool = False,
+        dtype: str = "f32",
+        codec: bool = True,
+        model_id: str | None = None,
+    ) -> None:
         self.detector = detector.eval()
         self.settings = settings or FusionSettings()
+        self.channels = None if channels is None else tuple(channels)
+        self.foreground = foreground
+        self.dtype = dtype
+        self.codec = codec
+        self.model_id = model_id or f"{detector.config.name}:offline"
 
-    def neighbours(self, receiver: Frame, others: Sequence[Frame]) -> list[Frame]:
-        """The frames of ``others`` that may be fused into ``receiver``'s."""
-        s = self.settings
-        if not self._pose_trusted(receiver):
-            return []
-        out = []
-        for frame in others:
-            if frame.vehicle_id == receiver.vehicle_id or not self._pose_trusted(frame):
-                continue
-            distance = float(np.hypot(*(frame.pose[:2] - receiver.pose[:2])))
-            if distance <= s.comm_range and abs(frame.t - receiver.t) <= s.max_skew:
-                out.append(frame)
-        return out
+    def upload(self, frame: Frame, kind: str, *, whole: bool = False) -> WireFrame:
+        """What ``frame``'s vehicle uploads for ``kind``, as the edge receives it (decoded);
+        ``whole`` ignores the reducers (the receiver's own upload)."""
+        reduce = not whole and kind in ("voxel", "spatial")
+        extraction = extract(
+            self.detector,
+            frame.points,
+            kind,
+            channels=self.channels if reduce and kind == "spatial" else None,
+            foreground=reduce and self.foreground,
+        )
+        noise = frame.pose_noise
+        wire = WireFrame(
+            frame.vehicle_id,
+            0,
+            frame.t,
+            tuple(float(p) for p in frame.pose),  # type: ignore[arg-type]
+            self.model_id,
+            extraction.payload,
+            None if noise is None else (noise.sigma_m, noise.sigma_deg),
+        )
+        if not self.codec:
+            return wire
+        return decode(encode(wire, dtype=self.dtype), "zstd")
 
-    def _pose_trusted(self, frame: Frame) -> bool:
-        gate, noise = self.settings.pose_gate, frame.pose_noise
-        if gate is None or noise is None:
-            return True
-        return noise.sigma_m <= gate[0] and noise.sigma_deg <= gate[1]
-
-    @torch.no_grad()
-    def detect(self, receiver: Frame, others: Sequence[Frame], mode: str) -> Detections:
-        """Detections in the receiver's LiDAR frame for fusion ``mode``."""
+    def run(self, receiver: Frame, others: Sequence[Frame], mode: str) -> EdgeResult:
+        """The edge's full answer for ``receiver`` under fusion ``mode``."""
         if mode not in FUSION_MODES:
             raise ConfigError(
                 f"unknown fusion mode {mode!r}; choose one of {', '.join(FUSION_MODES)}"
             )
-        det = self.detector
-        peers = [] if mode == "none" else self.neighbours(receiver, others)
-        T_world_r = pose_to_matrix(receiver.pose)
-        links = [(f, relative_transform(T_world_r, pose_to_matrix(f.pose))) for f in peers]
-        if mode == "raw":
-            cloud = raw_points(receiver.points, [(f.points, T) for f, T in links])
-            return det([torch.from_numpy(cloud)])[0]
-        if mode == "late":
-            own = det([torch.from_numpy(receiver.points)])[0]
-            theirs = [(det([torch.from_numpy(f.points)])[0], T) for f, T in links]
-            return late_boxes(own, theirs, det.config.grid, det.config.nms_iou, det.config.vote_iou)
-        tables = [
-            det.voxel_features(det.voxelize(torch.from_numpy(f.points))) for f in [receiver, *peers]
-        ]
-        if mode == "vff":
-            fused = vff(
-                tables[0],
-                list(zip(tables[1:], [T for _, T in links], strict=True)),
-                det.config.grid,
-                self.settings.tol,
-            )
-            return det.detect(det.spatial_features([fused.table]))[0]
-        maps = det.spatial_features(tables)  # (1 + K, S, H, W): mode == "none" or "sff"
-        channels = self.settings.channels
-        index = None if channels is None else torch.tensor(channels, dtype=torch.long)
-        sent = [
-            (m if index is None else m[index], T) for m, (_, T) in zip(maps[1:], links, strict=True)
-        ]
-        fused_map = sff(maps[0], sent, det.config.grid, index)
-        return det.detect(fused_map[None])[0]
+        kind = _KIND[mode]
+        own = self.upload(receiver, kind, whole=True)
+        neighbours = [] if mode == "none" else [self.upload(f, kind) for f in others]
+        return fuse_and_detect(self.detector, own, neighbours, self.settings, model=self.model_id)
+
+    def detect(self, receiver: Frame, others: Sequence[Frame], mode: str) -> Detections:
+        """Detections in the receiver's LiDAR frame for fusion ``mode``."""
+        return self.run(receiver, others, mode).detections

@@ -10,6 +10,10 @@ msgpack ``bin`` of little-endian numbers, never lists of floats; ``pose`` too::
       "t":            12.0                      float64, capture time (s, shared clock)
       "pose":         bin 48                    <f8 x 6: x, y, z, roll, pitch, yaw of the LiDAR
                                                 in the world frame (m, rad)
+      "pose_sigma":   bin 16                    optional, <f8 x 2: the sender's reported GPS/IMU
+                                                accuracy of pose, position (m) and orientation
+                                                (deg), each finite in 0..1e6; left out when
+                                                not reported
       "kind":         "voxel" | "spatial" | "points" | "boxes"
       "model":        "lite:0123abcd"           str, preset + weights hash (printable ASCII)
       -- kind "voxel" (VFF) and "spatial" (SFF) --
@@ -33,13 +37,20 @@ msgpack ``bin`` of little-endian numbers, never lists of floats; ``pose`` too::
     } )
 
 Keys are written in this order and ``t`` as float64, so encoding is deterministic; the decoder
-accepts any order but exactly this key set for the kind. Why each choice: ``_coords`` (keys),
-``_feats`` (dtypes, the u8 scheme), ``_compression`` (the inflate cap); ``wire`` checks fields.
+accepts any order but exactly this key set for the kind (``pose_sigma`` may be left out), each
+key once: a repeated key is refused, not resolved, so no two readers see different frames. Why
+each choice: ``_coords`` (keys), ``_feats`` (dtypes, the u8 scheme), ``_compression`` (the
+inflate cap); ``wire`` checks fields.
 
-A vehicle::
+Modules: ``frame`` (the decoded frame and its four payloads), ``wire`` (encode, decode and the
+field checks), ``limits`` (what a decoder accepts); the private ``_coords``, ``_feats``,
+``_compression`` and ``_fields`` say why each encoding is what it is.
+
+A vehicle (:func:`fcooper.vehicle.extract` builds the payload from a LiDAR frame)::
 
     payload = VoxelPayload.from_features(table, detector.config.grid)   # or SpatialPayload.from_map
-    body = encode(WireFrame(vehicle_id, seq, t, pose, model_id, payload), dtype="f16")
+    frame = WireFrame(vehicle_id, seq, t, pose, model_id, payload, pose_sigma=(0.3, 0.5))
+    body = encode(frame, dtype="f16")
 
 The edge, with ``Content-Encoding`` as ``compression``::
 

@@ -19,6 +19,7 @@ import zlib
 
 import zstandard
 
+from fcooper.codec._fields import describe
 from fcooper.errors import CodecError
 
 COMPRESSIONS: tuple[str, ...] = ("zstd", "gzip")
@@ -36,7 +37,9 @@ def check_compression(compression: str) -> str:
     """The canonical name of a content coding (HTTP names are case-insensitive)."""
     name = compression.strip().lower() if isinstance(compression, str) else compression
     if name not in COMPRESSIONS:
-        raise CodecError("compression", f"{compression!r} is not one of {list(COMPRESSIONS)}")
+        raise CodecError(
+            "compression", f"{describe(compression)} is not one of {list(COMPRESSIONS)}"
+        )
     return name
 
 
@@ -44,7 +47,7 @@ def check_options(compression: str, level: int) -> str:
     """The canonical compression name, once ``level`` is known to suit it."""
     name = check_compression(compression)
     if not isinstance(level, int) or level not in _LEVELS[name]:
-        raise CodecError("level", f"{level!r} is not a {name} level ({_LEVELS[name]})")
+        raise CodecError("level", f"{describe(level)} is not a {name} level ({_LEVELS[name]})")
     return name
 
 
@@ -61,7 +64,7 @@ def compress(data: bytes, compression: str, level: int) -> bytes:
     return gz.compress(data) + gz.flush()
 
 
-def decompress(body: bytes, compression: str, limit: int) -> bytes | bytearray:
+def decompress(body: bytes | memoryview, compression: str, limit: int) -> bytes | bytearray:
     """Inflate ``body``; refuse as soon as the output would pass ``limit`` bytes."""
     name = check_compression(compression)
     try:
@@ -76,7 +79,7 @@ def _too_large(limit: int) -> CodecError:
     return CodecError("body", f"decompresses to more than the limit of {limit} bytes")
 
 
-def _unzstd(body: bytes, limit: int) -> bytes | bytearray:
+def _unzstd(body: bytes | memoryview, limit: int) -> bytes | bytearray:
     declared = zstandard.frame_content_size(body)  # -1: not declared; raises on a bad header
     if declared > limit:
         raise CodecError("body", f"zstd frame declares {declared} bytes, limit {limit}")
@@ -103,7 +106,7 @@ def _unzstd(body: bytes, limit: int) -> bytes | bytearray:
     return out
 
 
-def _gunzip(body: bytes, limit: int) -> bytearray:
+def _gunzip(body: bytes | memoryview, limit: int) -> bytearray:
     # Chunk by chunk: one decompress(body, limit + 1) call would build its output in blocks and
     # join them, holding twice the limit at its peak.
     stream = zlib.decompressobj(_GZIP_WBITS)

@@ -16,6 +16,7 @@ import numpy as np
 import numpy.typing as npt
 import torch
 
+from fcooper.codec._fields import describe
 from fcooper.errors import CodecError
 from fcooper.model.detector import Detections, VoxelFeatures
 from fcooper.voxel import VoxelGrid
@@ -115,7 +116,9 @@ class SpatialPayload:
             else torch.as_tensor(channels, dtype=torch.long).reshape(-1).cpu()
         )
         if len(sent) and (int(sent.min()) < 0 or int(sent.max()) >= S):
-            raise CodecError("channels", f"indices must be in 0..{S - 1}, got {sent.tolist()}")
+            raise CodecError(
+                "channels", f"indices must be in 0..{S - 1}, got {describe(sent.tolist())}"
+            )
         values = m[sent.to(m.device)].reshape(len(sent), H * W)  # (K, H*W)
         flat = torch.nonzero((values != 0).any(dim=0)).reshape(-1)  # (N,) = iy * W + ix
         features = values[:, flat].T.float().cpu()  # (N, K)
@@ -198,6 +201,9 @@ class WireFrame:
     pose:       x, y, z, roll, pitch, yaw of the sender's LiDAR in the world frame (m, rad).
     model:      the detector that produced the features: preset and weights hash, e.g.
                 ``"lite:0123abcd"``; printable ASCII without spaces, 1-128 characters.
+    pose_sigma: the sender's reported GPS/IMU accuracy of ``pose``: position (m) and orientation
+                (degrees), each finite and in 0..1e6, for the edge to gate neighbours on;
+                None = not reported (the key is then left off the wire).
     """
 
     vehicle_id: str
@@ -206,6 +212,7 @@ class WireFrame:
     pose: tuple[float, float, float, float, float, float]
     model: str
     payload: Payload
+    pose_sigma: tuple[float, float] | None = None
 
     @property
     def kind(self) -> str:

@@ -9,6 +9,7 @@ failure of the libraries below (msgpack, zstd, zlib) comes out as one :class:`Co
 
 from __future__ import annotations
 
+from collections import Counter
 from typing import Any
 
 import msgpack
@@ -36,6 +37,7 @@ _MAX_STR = 128
 _MAX_KEYS = 32
 
 _HEADER = ("v", "vehicle_id", "seq", "t", "pose", "kind", "model")
+_OPTIONAL = ("pose_sigma",)  # header keys a sender may leave out
 _FEATURE_KEYS = ("grid", "n", "coords", "channels", "dtype", "feats")
 _KEYS: dict[str, tuple[str, ...]] = {
     "voxel": _HEADER + _FEATURE_KEYS,
@@ -60,7 +62,7 @@ def encode(
     Raises :class:`CodecError` naming the field when the frame breaks the format.
     """
     if dtype not in DTYPES:
-        raise CodecError("dtype", f"{dtype!r} is not one of {list(DTYPES)}")
+        raise CodecError("dtype", f"{_fields.describe(dtype)} is not one of {list(DTYPES)}")
     compression = check_options(compression, level)
     payload = _payload_fields(frame.payload, dtype)
     fields: dict[str, Any] = {
@@ -69,35 +71,39 @@ def encode(
         "seq": _fields.check_seq(frame.seq),
         "t": _fields.check_time(frame.t),
         "pose": _fields.pose_bytes(frame.pose),
-        "kind": frame.kind,
-        "model": _fields.check_model(frame.model),
-        **payload,
     }
+    if frame.pose_sigma is not None:
+        fields["pose_sigma"] = _fields.pose_sigma_bytes(frame.pose_sigma)
+    fields.update(kind=frame.kind, model=_fields.check_model(frame.model), **payload)
     # Keys in a fixed order and t as float64: msgpack output is then a function of the frame.
     body = msgpack.packb(fields, use_bin_type=True)
     return compress(body, compression, level)
 
 
-def decode(body: bytes, compression: str, limits: CodecLimits = DEFAULT_LIMITS) -> WireFrame:
+def decode(
+    body: bytes | bytearray | memoryview, compression: str, limits: CodecLimits = DEFAULT_LIMITS
+) -> WireFrame:
     """The frame in ``body``, compressed as ``compression`` (the request's Content-Encoding).
 
     Checks, in order: the body's size, the inflated size (refused while inflating), the msgpack
     structure, the version, the kind and its exact key set, then each field. Raises
     :class:`CodecError` naming the field on any violation, never another exception.
     """
-    if not isinstance(body, bytes | bytearray | memoryview):
-        raise CodecError("body", f"expected bytes, got {type(body).__name__}")
-    if len(body) > limits.max_compressed_bytes:
+    data = _readable(body)
+    if len(data) > limits.max_compressed_bytes:
         raise CodecError(
-            "body", f"{len(body)} bytes compressed, limit {limits.max_compressed_bytes}"
+            "body", f"{len(data)} bytes compressed, limit {limits.max_compressed_bytes}"
         )
-    raw = decompress(body, compression, limits.max_decompressed_bytes)
+    raw = decompress(data, compression, limits.max_decompressed_bytes)
     fields = _unpack(raw, limits)
     kind = _check_keys(fields)
     vehicle_id = _fields.check_vehicle_id(fields["vehicle_id"])
     seq = _fields.check_seq(fields["seq"])
     t = _fields.check_time(fields["t"])
     pose = _fields.pose_from_bytes(fields["pose"])
+    pose_sigma = (
+        _fields.pose_sigma_from_bytes(fields["pose_sigma"]) if "pose_sigma" in fields else None
+    )
     model = _fields.check_model(fields["model"])
     payload: Payload
     if kind in ("voxel", "spatial"):
@@ -111,14 +117,26 @@ def decode(body: bytes, compression: str, limits: CodecLimits = DEFAULT_LIMITS) 
         scores = _float_rows(fields, "scores", n, 1).reshape(n)
         _fields.check_detections(boxes, scores)
         payload = BoxesPayload(boxes, scores)
-    return WireFrame(vehicle_id, seq, t, pose, model, payload)
+    return WireFrame(vehicle_id, seq, t, pose, model, payload, pose_sigma)
 
 
 # -- structure -------------------------------------------------------------------------------
 
 
+def _readable(body: object) -> memoryview:
+    """``body`` as one flat run of bytes, or CodecError: a strided or released memoryview
+    would otherwise fail inside zstd or zlib with BufferError or ValueError, and a view of wider
+    items would have ``len`` count items rather than the bytes the size limit is about."""
+    if not isinstance(body, bytes | bytearray | memoryview):
+        raise CodecError("body", f"expected bytes, got {type(body).__name__}")
+    try:
+        return memoryview(body).cast("B")
+    except (TypeError, ValueError, BufferError) as exc:
+        raise CodecError("body", f"not a readable buffer: {exc}") from exc
+
+
 class _ContainerBudget:
-    """msgpack list/map hook that caps the elements of all containers together.
+    """msgpack list/map hooks that cap the elements of all containers together.
 
     msgpack turns one byte into an 8-byte list slot (and more for the objects in it), so 32 MB
     of nested lists could take a gigabyte. A frame has one map and two short lists: completed
@@ -135,6 +153,16 @@ class _ContainerBudget:
             raise CodecError("frame", "more list or map elements than any frame has")
         return container
 
+    def map(self, pairs: list[tuple[Any, Any]]) -> dict[Any, Any]:
+        """A map from its key-value pairs, refused when a key repeats: msgpack would keep the
+        last value and another parser the first, so two readers could see different frames."""
+        fields = dict(self(pairs))
+        if len(fields) < len(pairs):
+            counts = Counter(key for key, _ in pairs)
+            repeated = next(key for key, count in counts.items() if count > 1)
+            raise CodecError("frame", f"duplicate key {_fields.describe(repeated)}")
+        return fields
+
 
 def _unpack(raw: bytes | bytearray, limits: CodecLimits) -> dict[str, Any]:
     budget = _ContainerBudget(_MAX_KEYS + 2 * limits.max_channels + 8)
@@ -145,7 +173,7 @@ def _unpack(raw: bytes | bytearray, limits: CodecLimits) -> dict[str, Any]:
             strict_map_key=True,
             use_list=True,
             list_hook=budget,
-            object_hook=budget,
+            object_pairs_hook=budget.map,
             max_str_len=_MAX_STR,
             max_bin_len=limits.max_decompressed_bytes,
             max_array_len=max(limits.max_channels, 8),
@@ -164,17 +192,21 @@ def _check_keys(fields: dict[str, Any]) -> str:
     if "v" not in fields:
         raise CodecError("v", "missing")
     if not _fields.is_int(fields["v"]) or fields["v"] != WIRE_VERSION:
-        raise CodecError("v", f"version {fields['v']!r} is not supported (this codec reads 1)")
+        raise CodecError(
+            "v", f"version {_fields.describe(fields['v'])} is not supported (this codec reads 1)"
+        )
     if "kind" not in fields:
         raise CodecError("kind", "missing")
     kind = fields["kind"]
     if kind not in KINDS:
-        raise CodecError("kind", f"{kind!r} is not one of {list(KINDS)}")
+        raise CodecError("kind", f"{_fields.describe(kind)} is not one of {list(KINDS)}")
     expected = _KEYS[kind]
-    allowed = (*expected, "scales") if kind in ("voxel", "spatial") else expected
+    allowed = (*expected, *_OPTIONAL)
+    if kind in ("voxel", "spatial"):
+        allowed += ("scales",)
     unknown = [key for key in fields if key not in allowed]
     if unknown:
-        raise CodecError("frame", f"unknown key {unknown[0]!r} for kind {kind}")
+        raise CodecError("frame", f"unknown key {_fields.describe(unknown[0])} for kind {kind}")
     for key in expected:
         if key not in fields:
             raise CodecError(key, "missing")
@@ -184,7 +216,7 @@ def _check_keys(fields: dict[str, Any]) -> str:
 def _count(fields: dict[str, Any], limits: CodecLimits) -> int:
     n = fields["n"]
     if not _fields.is_int(n) or not 0 <= n <= limits.max_n:
-        raise CodecError("n", f"{n!r} is not an int in 0..{limits.max_n}")
+        raise CodecError("n", f"{_fields.describe(n)} is not an int in 0..{limits.max_n}")
     return int(n)
 
 
@@ -295,7 +327,7 @@ def _feature_payload(
     channels = _fields.check_channels(raw_channels, kind, total, limits.max_channels)
     dtype = fields["dtype"]
     if dtype not in limits.dtypes:
-        raise CodecError("dtype", f"{dtype!r} is not one of {list(limits.dtypes)}")
+        raise CodecError("dtype", f"{_fields.describe(dtype)} is not one of {list(limits.dtypes)}")
     scales = fields.get("scales")
     if dtype == "u8" and scales is None:
         raise CodecError("scales", "missing (required with dtype u8)")

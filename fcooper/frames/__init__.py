@@ -7,6 +7,11 @@ metres, LiDAR frame x forward / y left / z up) and a pose ``(x, y, z, roll, pitc
 conversions (CARLA's left-handed frames) happen inside the readers only. Every malformed or
 missing file raises :class:`fcooper.errors.FrameError` naming the file.
 
+Modules: ``records`` (Frame, Label, SceneInfo), ``source`` (the reading interface),
+``reader`` (``open_frames``: whichever layout a directory is in), ``layout`` (our own layout,
+reader and writers), ``kitti`` (a bare ``velodyne/`` folder), ``opv2v`` (OPV2V scenarios) and
+``points`` (KITTI-style ``.bin`` clouds).
+
     >>> source = open_frames("scenes/road-0")          # doctest: +SKIP
     >>> frames = source.frames_at(source.indices()[0])  # {vehicle_id: Frame}
 """

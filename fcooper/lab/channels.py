@@ -13,8 +13,10 @@ from collections.abc import Callable, Sequence
 
 import torch
 
+from fcooper.codec import SpatialPayload
 from fcooper.lab.samples import Sample
 from fcooper.model import Detector, assign_targets, detection_loss
+from fcooper.vehicle import extract
 
 __all__ = ["rank_channels"]
 
@@ -33,8 +35,9 @@ def rank_channels(
     cfg = detector.config
     maps, targets = [], []
     for s in samples:
-        table = detector.voxel_features(detector.voxelize(torch.from_numpy(s.points)))
-        maps.append(detector.spatial_features([table])[0])
+        payload = extract(detector, s.points, "spatial").payload  # what SFF would ship
+        assert isinstance(payload, SpatialPayload)
+        maps.append(payload.to_map(dense=True))
         targets.append(
             assign_targets(detector.anchors.cpu(), torch.from_numpy(s.gt_boxes).float(), cfg)
         )

@@ -22,7 +22,7 @@ import numpy as np
 import numpy.typing as npt
 import torch
 
-from fcooper.fusion import raw_points, sff, vff
+from fcooper.edge import SentMap, fuse
 from fcooper.geometry import (
     perturb_pose,
     pose_to_matrix,
@@ -57,13 +57,12 @@ def _boxes(boxes: npt.NDArray[np.float64], T: Matrix, scale: float, mirror: bool
     return torch.from_numpy(b).float()
 
 
-def _points(points: npt.NDArray[np.float32], T: Matrix, scale: float, mirror: bool) -> torch.Tensor:
-    p = points.copy()
-    if mirror:
-        p[:, 1] *= -1
-    p = transform_points(p, T)
-    p[:, :3] *= scale
-    return torch.from_numpy(np.ascontiguousarray(p))
+def _augmentation(yaw: float, scale: float, mirror: bool) -> Matrix:
+    """``(4, 4)``: mirror in y (if asked), then rotate by ``yaw`` about z, then scale xyz — the
+    point augmentation as one matrix, so a sender's cloud can take it with its ``T_r_s``."""
+    M = np.diag([1.0, -1.0 if mirror else 1.0, 1.0, 1.0])
+    S = np.diag([scale, scale, scale, 1.0])
+    return S @ pose_to_matrix([0.0, 0.0, 0.0, 0.0, 0.0, yaw]) @ M
 
 
 def make_train_input(
@@ -81,7 +80,6 @@ def make_train_input(
     yaw = rng.uniform(-math.pi / 4, math.pi / 4)
     scale = float(rng.uniform(0.95, 1.05)) if point_level else 1.0
     mirror = point_level and bool(rng.random() < 0.5)
-    A = pose_to_matrix([0.0, 0.0, 0.0, 0.0, 0.0, yaw])
     peers = list(sample.neighbours) if mode != "none" else []
     if peers:
         k = int(rng.integers(1, len(peers) + 1))
@@ -103,28 +101,27 @@ def make_train_input(
         poses = [perturb_pose(p, sigma_m, sigma_rad, rng) for p in poses]
     T_world_r = pose_to_matrix(poses[0])
     links = [relative_transform(T_world_r, pose_to_matrix(p)) for p in poses[1:]]
-    grid = detector.config.grid
+    # The RPN's input through the edge's own fusion (fcooper.edge.fuse), with gradients on.
+    M = _augmentation(yaw, scale, mirror)
+    moved = [M @ T for T in links]
     if point_level:
-        cloud = raw_points(
-            receiver.points, [(f.points, T) for f, T in zip(peers, links, strict=True)]
-        )
-        table = detector.voxel_features(
-            detector.voxelize(_points(cloud, A, scale, mirror), generator)
-        )
-        spatial = detector.spatial_features([table])[0]
+        own = transform_points(receiver.points, M)
+        clouds = [(f.points, L) for f, L in zip(peers, moved, strict=True)]
+        spatial = fuse(detector, "points", own, clouds, generator=generator)[0]
     else:
-        own = detector.voxel_features(
-            detector.voxelize(_points(receiver.points, A, 1.0, False), generator)
+        own_table = detector.voxel_features(
+            detector.voxelize(torch.from_numpy(transform_points(receiver.points, M)), generator)
         )
         others = [
             detector.voxel_features(detector.voxelize(torch.from_numpy(f.points), generator))
             for f in peers
         ]
-        moved = [A @ T for T in links]
         if mode == "vff":
-            fused = vff(own, list(zip(others, moved, strict=True)), grid, tol=0.1).table
-            spatial = detector.spatial_features([fused])[0]
-        else:
-            maps = detector.spatial_features([own, *others])
-            spatial = sff(maps[0], list(zip(maps[1:], moved, strict=True)), grid)
+            tables = list(zip(others, moved, strict=True))
+            spatial = fuse(detector, "voxel", own_table, tables, tol=0.1)[0]
+        else:  # one batch through the middle layers, as BatchNorm saw it in training
+            maps = detector.spatial_features([own_table, *others])
+            sent = [(SentMap(m), L) for m, L in zip(maps[1:], moved, strict=True)]
+            spatial = fuse(detector, "spatial", maps[0], sent)[0]
+    A = pose_to_matrix([0.0, 0.0, 0.0, 0.0, 0.0, yaw])
     return TrainInput(spatial, _boxes(gt, A, scale, mirror), _boxes(ignore, A, scale, mirror))

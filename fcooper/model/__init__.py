@@ -1,5 +1,11 @@
-"""The VoxelNet-style detector of the paper §3: VFE -> middle -> RPN (+ box refinement), with
-anchors, coder, loss."""
+"""The VoxelNet-style detector of the paper §3, one module per stage or part.
+
+``config`` (frozen presets), ``vfe`` (voxel feature encoding), ``middle`` (middle layers ->
+spatial map), ``rpn`` (region proposal network), ``anchors`` (anchors and their targets),
+``coder`` (box residuals, paper eq. 2), ``loss`` (paper eq. 3), ``nms`` (rotated NMS and box
+voting), ``refine`` (box refinement after NMS), ``detector`` (the stages put together) and
+``weights`` (checkpoints with their manifest).
+"""
 
 from fcooper.model.anchors import AnchorTargets, assign_targets, make_anchors
 from fcooper.model.coder import decode_boxes, encode_boxes

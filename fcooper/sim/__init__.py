@@ -15,6 +15,12 @@ Conventions: connected vehicles are ``car0`` .. ``car{n-1}`` and their label id 
 vehicle id; other labelled objects are ``obj0000``, ``obj0001``, ... (stable across a scene's
 frames); classes are ``car``, ``van``, ``truck``; ``Label.points`` counts each vehicle's LiDAR
 returns on the object and leaves out vehicles with none. Seeds of the splits: :mod:`.splits`.
+
+Modules, top down: ``config`` (what to simulate), ``simulate`` (the run loop), ``scenarios``
+(config -> scenario), ``scenario`` (a scene over time), ``roads`` and ``parking`` (the paper's
+scenes), ``streets`` (layout helpers), ``traffic`` (moving and parked vehicles), ``vehicles``
+and ``meshes`` (shapes), ``scenery`` (unlabelled props), ``world`` (a scene at one instant),
+``lidar`` (sensor models), ``scan`` and ``raycast`` (Embree ray casting), ``splits`` (seeds).
 """
 
 from fcooper.sim.config import LIDARS, SCENARIOS, SimConfig

@@ -76,7 +76,10 @@ def _pack(fields: Any) -> bytes:
 
 
 def _rejects(
-    body: bytes, field: str, limits: CodecLimits | None = None, match: str | None = None
+    body: bytes | memoryview,
+    field: str,
+    limits: CodecLimits | None = None,
+    match: str | None = None,
 ) -> str:
     with pytest.raises(CodecError, match=match) as info:
         decode(body, "zstd", limits or CodecLimits())
@@ -129,6 +132,8 @@ def _boxes_payloads(draw: st.DrawFn) -> BoxesPayload:
     return BoxesPayload(boxes, scores)
 
 
+_SIGMAS = st.floats(0, 1e6)
+
 _PAYLOADS = {
     "voxel": _voxel_payloads(),
     "spatial": _spatial_payloads(),
@@ -164,13 +169,15 @@ def _assert_features(got: np.ndarray, sent: np.ndarray, dtype: str) -> None:
 @given(data=st.data())
 def test_round_trip(kind: str, dtype: str, compression: str, data: st.DataObject) -> None:
     payload = data.draw(_PAYLOADS[kind])
-    frame = _frame(payload, seq=data.draw(st.integers(0, 2**63 - 1)))
+    sigma = data.draw(st.none() | st.tuples(_SIGMAS, _SIGMAS))
+    frame = _frame(payload, seq=data.draw(st.integers(0, 2**63 - 1)), pose_sigma=sigma)
     out = decode(encode(frame, compression=compression, dtype=dtype), compression)
-    assert (out.vehicle_id, out.seq, out.t, out.pose, out.model, out.kind) == (
+    assert (out.vehicle_id, out.seq, out.t, out.pose, out.pose_sigma, out.model, out.kind) == (
         frame.vehicle_id,
         frame.seq,
         frame.t,
         frame.pose,
+        sigma,
         frame.model,
         kind,
     )
@@ -213,6 +220,16 @@ def test_coords_are_one_varint_byte_per_neighbour() -> None:
     coords = np.array([[0, 0, 0], [1, 0, 0], [2, 0, 0], [300 % 20, 300 // 20, 0]])
     payload = VoxelPayload(coords, np.ones((4, 1), np.float32), (20, 20, 1))
     assert _wire_map(_frame(payload))["coords"] == bytes([0, 0, 0, 0xA9, 0x02])
+
+
+def test_pose_sigma_follows_pose_and_only_when_reported() -> None:
+    """An unreported sigma leaves no key, so frames without one are the bytes they always were."""
+    reported = _wire_map(_frame(_voxels(), pose_sigma=(0.25, 1.5)))
+    keys = list(reported)
+    assert keys[keys.index("pose") + 1] == "pose_sigma"
+    assert reported["pose_sigma"] == struct.pack("<2d", 0.25, 1.5)
+    assert "pose_sigma" not in _wire_map(_frame(_voxels()))
+    assert decode(encode(_frame(_voxels())), "zstd").pose_sigma is None
 
 
 def test_unsized_zstd_frame_decodes() -> None:
@@ -383,6 +400,12 @@ _VIOLATIONS = [
     _case("n as bool", "n", _set("n", True)),
     _case("grid of floats", "grid", _set("grid", [8.0, 8.0, 4.0])),
     _case("coords as list", "coords", _set("coords", [0, 1]), "bin"),
+    _case("negative sigma", "pose_sigma", _set("pose_sigma", struct.pack("<2d", -0.1, 1))),
+    _case("NaN sigma", "pose_sigma", _set("pose_sigma", struct.pack("<2d", 0.1, np.nan))),
+    _case("huge sigma", "pose_sigma", _set("pose_sigma", struct.pack("<2d", 2e6, 1)), "0..1e+06"),
+    _case("short sigma", "pose_sigma", _set("pose_sigma", bytes(8)), "16 bytes"),
+    _case("sigma as list", "pose_sigma", _set("pose_sigma", [0.1, 1.0]), "16 bytes"),
+    _case("nil sigma", "pose_sigma", _set("pose_sigma", None), "16 bytes"),
 ]
 
 
@@ -475,6 +498,14 @@ _ENCODE_ERRORS = [
     pytest.param(
         lambda: encode(_frame(_voxels()), compression="gzip", level=12), "level", id="level"
     ),
+    *[
+        pytest.param(
+            lambda sigma=sigma: encode(_frame(_voxels(), pose_sigma=sigma)),
+            "pose_sigma",
+            id=f"sigma {sigma}",
+        )
+        for sigma in [(-1.0, 0.0), (0.5, np.nan), (np.inf, 1.0), (2e6, 1.0), (0.5,), ("a", "b")]
+    ],
 ]
 
 
@@ -619,6 +650,81 @@ def test_corrupted_frames_decode_or_raise_codec_error(dtype: str, data: st.DataO
     except CodecError:
         return
     assert isinstance(frame, WireFrame)
+
+
+_HUGE = bytes(5 * MiB)  # a few kB once compressed, 5 MB once inflated
+
+
+@pytest.mark.parametrize(
+    "key",
+    [
+        *("v", "vehicle_id", "seq", "t", "pose", "pose_sigma", "kind", "model"),
+        *("grid", "n", "channels", "num_channels", "dtype"),
+    ],
+)
+def test_huge_field_is_not_quoted_whole(key: str) -> None:
+    """A 5 MB bin where a short value belongs: the message names the field and stays short."""
+    fields = _wire_map(_frame(_cells()))
+    fields[key] = _HUGE
+    message = _rejects(_pack(fields), key)
+    assert len(message) < 300, message[:300]
+
+
+def test_huge_values_in_lists_keys_and_encode_are_not_quoted_whole() -> None:
+    fields = _wire_map(_frame(_cells()))
+    fields["grid"] = [_HUGE, _HUGE]
+    assert len(_rejects(_pack(fields), "grid")) < 300
+    hostile: dict[Any, Any] = {**_wire_map(_frame(_cells())), _HUGE: 1}
+    assert len(_rejects(_pack(hostile), "frame", match="unknown key bytes of length")) < 300
+    headers: list[dict[str, Any]] = [
+        {"vehicle_id": "c" * MiB},
+        {"seq": 10**5000},  # past 4300 digits an int has no repr at all
+        {"model": "m" * MiB},
+    ]
+    for header in headers:
+        with pytest.raises(CodecError) as info:
+            encode(_frame(_voxels(), **header))
+        assert len(str(info.value)) < 300
+
+
+def _packed_with_repeat(fields: dict[Any, Any], key: Any, value: Any) -> bytes:
+    """``fields`` as a msgpack map with ``key`` written a second time, last, as ``value``."""
+    packer = msgpack.Packer(use_bin_type=True)
+    raw = packer.pack_map_header(len(fields) + 1)
+    for k, v in [*fields.items(), (key, value)]:
+        raw += packer.pack(k) + packer.pack(v)
+    return bytes(zstandard.ZstdCompressor().compress(raw))
+
+
+@pytest.mark.parametrize(("key", "value"), [("seq", 8), ("seq", 7), ("vehicle_id", "car1")])
+def test_duplicate_keys_are_refused(key: str, value: Any) -> None:
+    """msgpack would keep the last value, another parser the first: neither is taken."""
+    fields = _wire_map(_frame(_voxels()))
+    _rejects(_packed_with_repeat(fields, key, value), "frame", match=f"duplicate key '{key}'")
+
+
+def test_duplicate_huge_key_is_not_quoted_whole() -> None:
+    fields: dict[Any, Any] = {**_wire_map(_frame(_voxels())), _HUGE: 0}
+    message = _rejects(_packed_with_repeat(fields, _HUGE, 1), "frame", match="duplicate key")
+    assert len(message) < 300
+
+
+def test_unreadable_buffers_are_refused() -> None:
+    body = encode(_frame(_voxels()))
+    strided = np.frombuffer(body + body, np.uint8)[::2].data
+    _rejects(strided, "body", match="buffer")
+    released = memoryview(body)
+    released.release()
+    _rejects(released, "body", match="buffer")
+    with pytest.raises(CodecError, match="body: expected bytes, got str"):
+        decode("body", "zstd")  # type: ignore[arg-type]
+
+
+def test_a_buffer_of_rows_is_read_and_measured_as_bytes() -> None:
+    body = encode(_frame(_voxels()))
+    rows = np.frombuffer(body, np.uint8).reshape(1, -1).data  # len(rows) == 1
+    assert decode(rows, "zstd").seq == 7
+    _rejects(rows, "body", CodecLimits(max_compressed_bytes=len(body) - 1), "compressed")
 
 
 # -- determinism -----------------------------------------------------------------------------

@@ -48,6 +48,11 @@ def test_neighbours_change_the_result(coop: CooperativeDetector) -> None:
         assert not (len(out) == len(alone) and torch.equal(out.scores, alone.scores)), mode
 
 
+def _skips(coop: CooperativeDetector, me: Frame, others: list[Frame]) -> dict[str, str]:
+    result = coop.run(me, others, "vff")
+    return {s.vehicle_id: s.reason for s in result.skipped} | dict.fromkeys(result.fused, "fused")
+
+
 def test_neighbour_selection_by_range_and_skew() -> None:
     coop = CooperativeDetector(
         Detector(get_preset("tiny")), FusionSettings(comm_range=50, max_skew=0.05)
@@ -59,7 +64,12 @@ def test_neighbour_selection_by_range_and_skew() -> None:
         _frame("far", 80.0),
         _frame("late", 10.0, t=0.2),
     ]
-    assert [f.vehicle_id for f in coop.neighbours(me, others)] == ["near"]
+    assert _skips(coop, me, others) == {
+        "car0": "own_id",
+        "near": "fused",
+        "far": "range",
+        "late": "skew",
+    }
 
 
 def test_pose_gate_skips_neighbours_whose_pose_is_not_trusted() -> None:
@@ -75,15 +85,35 @@ def test_pose_gate_skips_neighbours_whose_pose_is_not_trusted() -> None:
         noisy("imu", 0.1, 2.0),
         _frame("x", 5),
     ]
-    assert [f.vehicle_id for f in gated.neighbours(me, others)] == ["good", "x"]
-    assert [f.vehicle_id for f in CooperativeDetector(gated.detector).neighbours(me, others)] == [
-        "good",
-        "gps",
-        "imu",
-        "x",
-    ]
+    assert _skips(gated, me, others) == {
+        "good": "fused",
+        "gps": "pose_gate",
+        "imu": "pose_gate",
+        "x": "fused",
+    }
+    ungated = CooperativeDetector(gated.detector)
+    assert set(_skips(ungated, me, others).values()) == {"fused"}
     lost = replace(me, pose_noise=PoseNoise(1.0, 0.0, me.pose))  # the receiver itself is lost
-    assert gated.neighbours(lost, others) == []
+    assert set(_skips(gated, lost, others).values()) == {"pose_gate"}
+
+
+def test_codec_round_trip_changes_nothing_at_f32(coop: CooperativeDetector) -> None:
+    me, other = _frame("car0", 0.0), _frame("car1", 5.0, seed=1)
+    direct = CooperativeDetector(coop.detector, codec=False)
+    for mode in FUSION_MODES:
+        a, b = coop.detect(me, [other], mode), direct.detect(me, [other], mode)
+        assert torch.equal(a.boxes, b.boxes) and torch.equal(a.scores, b.scores), mode
+
+
+def test_channel_selection_reduces_the_neighbours_payload_only(coop: CooperativeDetector) -> None:
+    me, other = _frame("car0", 0.0), _frame("car1", 5.0, seed=1)
+    S = coop.detector.config.spatial_channels
+    picky = CooperativeDetector(coop.detector, channels=[0, 1])
+    assert len(picky.upload(other, "spatial").payload.channels) == 2  # type: ignore[union-attr]
+    assert len(picky.upload(me, "spatial", whole=True).payload.channels) == S  # type: ignore[union-attr]
+    assert not torch.equal(
+        picky.detect(me, [other], "sff").scores, coop.detect(me, [other], "sff").scores
+    )
 
 
 def test_unknown_mode(coop: CooperativeDetector) -> None:
