@@ -8,7 +8,8 @@ The runtime core, what a vehicle and the edge execute (none of it imports the la
   foreground selection; ``codec``: wire format v1;
 - the seam: ``vehicle`` (points -> payload) and ``edge`` (payloads -> boxes, who was fused
   and why), and ``cooperative`` (both, over the codec, for frames on disk);
-- ``errors``: the error tree every boundary maps once.
+- ``signing``: per-vehicle Ed25519 frame signatures; ``errors``: the error tree every boundary
+  maps once.
 
 Beside it: ``sim`` (the multi-vehicle LiDAR simulator), ``lab`` (the offline lab: samples,
 datasets, training, evaluation, reports, inspection) and ``cli`` (the ``fcooper`` command).
@@ -21,6 +22,7 @@ from fcooper.errors import (
     FrameError,
     InputError,
     ModelMismatchError,
+    SignatureError,
     SimError,
     WeightsError,
 )
@@ -32,6 +34,7 @@ __all__ = [
     "FrameError",
     "InputError",
     "ModelMismatchError",
+    "SignatureError",
     "SimError",
     "WeightsError",
     "__version__",

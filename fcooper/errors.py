@@ -5,14 +5,15 @@ each CLI maps them to an exit code in one place and the edge maps them to HTTP s
 place::
 
     FCooperError
-     ├── InputError       data handed to the vehicle/edge seam is invalid (non-finite points
-     │    │               or pose, a payload that is not one): ``field`` names what
-     │    └── CodecError  a wire frame breaks the format or the receiver's limits
-     ├── ModelMismatchError    a payload was made by another model, grid or channel count (409)
-     ├── FrameError       a frame directory or file on disk is missing or malformed
-     ├── ConfigError      an option or configuration value is out of range
-     ├── SimError         the simulator cannot build the requested scene
-     └── WeightsError     a checkpoint is missing, corrupt or made for another model
+     ├── InputError          data handed to the vehicle/edge seam is invalid (non-finite
+     │    │                  points or pose, a payload that is not one): ``field`` names it
+     │    └── CodecError     a wire frame breaks the format or the receiver's limits
+     ├── ModelMismatchError  a payload was made by another model, grid or channel count (409)
+     ├── SignatureError      a frame's signature is missing, malformed or false; a bad key
+     ├── FrameError          a frame directory or file on disk is missing or malformed
+     ├── ConfigError         an option or configuration value is out of range
+     ├── SimError            the simulator cannot build the requested scene
+     └── WeightsError        a checkpoint is missing, corrupt or made for another model
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ __all__ = [
     "FrameError",
     "InputError",
     "ModelMismatchError",
+    "SignatureError",
     "SimError",
     "WeightsError",
 ]
@@ -33,6 +35,11 @@ __all__ = [
 
 class FCooperError(Exception):
     """Base of every error the core raises on purpose."""
+
+
+class SignatureError(FCooperError):
+    """A frame's signature is missing, malformed or does not verify (:mod:`fcooper.signing`),
+    or a key file is unreadable or not an Ed25519 key (the message names the file)."""
 
 
 class FrameError(FCooperError):

@@ -34,6 +34,7 @@ RUNTIME = [
     "vehicle",
     "edge",
     "cooperative",
+    "signing",
     "errors",
 ]
 TOOLING = ("fcooper.lab", "fcooper.cli", "typer", "rich", "matplotlib")

@@ -1,0 +1,150 @@
+"""Per-vehicle frame signatures (DESIGN.md §7, as IEEE 1609.2 signs every V2X message).
+
+V2X radios broadcast: a bearer token sent in clear is heard by every car in range, so the
+edge trusts a frame only if it carries its vehicle's Ed25519 signature over the vehicle id, the
+sequence number, the capture time and the compressed body. These ride in HTTP headers beside
+the body (:data:`HEADERS`), so the edge checks key, signature, seq and time before it
+decompresses anything; the decoded frame must then agree with the headers.
+
+The signed message is fixed-layout, so no two parsers can read it differently::
+
+    b"fcooper-frame-v1\\0" | u8 len(vehicle_id) | vehicle_id (ASCII) | >u64 seq | >f8 t
+                         | sha256(body)
+
+Keys are PEM files: a vehicle's private key (PKCS#8, unencrypted, mode 0600) and its public
+key (SubjectPublicKeyInfo), which the operator enrols at the edge.
+"""
+
+from __future__ import annotations
+
+import base64
+import hashlib
+import math
+import os
+import struct
+from dataclasses import dataclass
+from pathlib import Path
+
+from cryptography.exceptions import InvalidSignature
+from cryptography.hazmat.primitives import serialization
+from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey, Ed25519PublicKey
+
+from fcooper.errors import SignatureError
+
+__all__ = [
+    "HEADERS",
+    "KeyPair",
+    "SignatureError",
+    "generate_keys",
+    "load_private_key",
+    "load_public_key",
+    "sign_frame",
+    "signed_message",
+    "verify_frame",
+]
+
+_DOMAIN = b"fcooper-frame-v1\0"
+SIGNATURE_BYTES = 64
+
+
+@dataclass(frozen=True)
+class _Headers:
+    vehicle: str = "X-FCooper-Vehicle"
+    seq: str = "X-FCooper-Seq"
+    time: str = "X-FCooper-Time"
+    signature: str = "X-FCooper-Signature"  # base64 of the 64-byte Ed25519 signature
+
+
+HEADERS = _Headers()
+
+
+def signed_message(vehicle_id: str, seq: int, t: float, body: bytes) -> bytes:
+    """The exact bytes a vehicle signs for one frame (layout in the module docstring)."""
+    ident = vehicle_id.encode("ascii")
+    if not 1 <= len(ident) <= 255:
+        raise SignatureError(f"vehicle id of {len(ident)} bytes cannot be signed")
+    if not 0 <= seq < 1 << 64 or not math.isfinite(t):
+        raise SignatureError("seq must be in 0..2**64-1 and t finite")
+    digest = hashlib.sha256(body).digest()
+    return _DOMAIN + bytes([len(ident)]) + ident + struct.pack(">Qd", seq, t) + digest
+
+
+def sign_frame(key: Ed25519PrivateKey, vehicle_id: str, seq: int, t: float, body: bytes) -> str:
+    """The base64 signature header value of one frame."""
+    signature = key.sign(signed_message(vehicle_id, seq, t, body))
+    return base64.b64encode(signature).decode("ascii")
+
+
+def verify_frame(
+    key: Ed25519PublicKey, signature: str, vehicle_id: str, seq: int, t: float, body: bytes
+) -> None:
+    """Raise :class:`SignatureError` unless ``signature`` (base64) is ``key``'s over the frame."""
+    try:
+        raw = base64.b64decode(signature.encode("ascii"), validate=True)
+    except (ValueError, UnicodeEncodeError) as exc:
+        raise SignatureError("signature is not base64") from exc
+    if len(raw) != SIGNATURE_BYTES:
+        raise SignatureError(f"signature of {len(raw)} bytes, expected {SIGNATURE_BYTES}")
+    try:
+        key.verify(raw, signed_message(vehicle_id, seq, t, body))
+    except InvalidSignature:
+        raise SignatureError("signature does not verify with this vehicle's key") from None
+
+
+@dataclass(frozen=True)
+class KeyPair:
+    """Where :func:`generate_keys` wrote a vehicle's keys."""
+
+    private: Path
+    public: Path
+
+
+def generate_keys(private_path: Path, *, overwrite: bool = False) -> KeyPair:
+    """A new Ed25519 key pair: ``private_path`` (mode 0600) and ``<private_path>.pub``."""
+    public_path = private_path.with_name(private_path.name + ".pub")
+    if not overwrite and (private_path.exists() or public_path.exists()):
+        raise SignatureError(f"{private_path}: a key is already there (overwrite it explicitly)")
+    key = Ed25519PrivateKey.generate()
+    private_pem = key.private_bytes(
+        serialization.Encoding.PEM,
+        serialization.PrivateFormat.PKCS8,
+        serialization.NoEncryption(),
+    )
+    public_pem = key.public_key().public_bytes(
+        serialization.Encoding.PEM, serialization.PublicFormat.SubjectPublicKeyInfo
+    )
+    private_path.parent.mkdir(parents=True, exist_ok=True)
+    fd = os.open(private_path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(fd, "wb") as f:
+        f.write(private_pem)
+    public_path.write_bytes(public_pem)
+    return KeyPair(private_path, public_path)
+
+
+def load_private_key(path: Path) -> Ed25519PrivateKey:
+    """A vehicle's private key from its PEM file; :class:`SignatureError` naming the file."""
+    key = _load(path, private=True)
+    if not isinstance(key, Ed25519PrivateKey):
+        raise SignatureError(f"{path}: not an Ed25519 private key")
+    return key
+
+
+def load_public_key(path: Path) -> Ed25519PublicKey:
+    """A vehicle's public key from its PEM file; :class:`SignatureError` naming the file."""
+    key = _load(path, private=False)
+    if not isinstance(key, Ed25519PublicKey):
+        raise SignatureError(f"{path}: not an Ed25519 public key")
+    return key
+
+
+def _load(path: Path, *, private: bool) -> object:
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise SignatureError(f"{path}: cannot read key ({exc.strerror})") from exc
+    try:
+        if private:
+            return serialization.load_pem_private_key(data, password=None)
+        return serialization.load_pem_public_key(data)
+    except (ValueError, TypeError) as exc:
+        raise SignatureError(f"{path}: not a PEM key ({exc})") from exc
