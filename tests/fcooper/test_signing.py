@@ -47,9 +47,9 @@ def test_malformed_signatures_and_keys(tmp_path: Path) -> None:
     with pytest.raises(SignatureError, match="already there"):
         generate_keys(tmp_path / "car0.key")
     (tmp_path / "junk.pub").write_text("hello")
-    with pytest.raises(SignatureError, match="junk.pub: not a PEM key"):
+    with pytest.raises(SignatureError, match=r"junk\.pub: not a PEM key"):
         load_public_key(tmp_path / "junk.pub")
-    with pytest.raises(SignatureError, match="car0.key: not a PEM key"):
+    with pytest.raises(SignatureError, match=r"car0\.key: not a PEM key"):
         load_public_key(pair.private)  # a private key where a public one belongs
     with pytest.raises(SignatureError, match="cannot read key"):
         load_private_key(tmp_path / "missing.key")
