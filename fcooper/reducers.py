@@ -18,6 +18,7 @@ import torch
 from torch.nn import functional
 
 from fcooper.model import Detector, VoxelFeatures
+from fcooper.model.rpn import RPN_STRIDE
 
 __all__ = ["channel_range", "foreground_mask", "select_cells", "select_voxels", "top_k"]
 
@@ -32,8 +33,7 @@ def foreground_mask(
     """
     scores, _ = detector.rpn(spatial[None])  # (1, A, ny/2, nx/2) logits
     hot = (torch.sigmoid(scores).amax(dim=1, keepdim=True) >= threshold).float()
-    s = detector.config.output_stride
-    hot = functional.interpolate(hot, scale_factor=s, mode="nearest")  # (1, 1, ny, nx)
+    hot = functional.interpolate(hot, scale_factor=RPN_STRIDE, mode="nearest")  # (1, 1, ny, nx)
     if margin > 0:
         hot = functional.max_pool2d(hot, 2 * margin + 1, stride=1, padding=margin)
     return hot[0, 0] > 0

@@ -14,33 +14,10 @@ from dataclasses import dataclass
 
 import torch
 
-__all__ = [
-    "POINT_FEATURES",
-    "VoxelGrid",
-    "VoxelSet",
-    "point_feature_scale",
-    "point_features",
-    "voxelize",
-]
+__all__ = ["POINT_FEATURES", "VoxelGrid", "VoxelSet", "voxelize"]
 
 # Per-point input of the VFE: x, y, z, r, and the offsets to the voxel's point mean (VoxelNet).
 POINT_FEATURES = 7
-
-
-def point_features(centre_offsets: bool) -> int:
-    """Width of the per-point VFE input: 7 (VoxelNet), 10 with the offsets to the voxel centre."""
-    return POINT_FEATURES + 3 * centre_offsets
-
-
-def point_feature_scale(grid: VoxelGrid, centre_offsets: bool, sensor_xy: bool) -> torch.Tensor:
-    """``(F,)`` typical magnitude of each VFE input feature of :func:`voxelize` (metres): half
-    the grid's extent for the sensor-frame x, y, z, 1 for r, half a voxel for offsets to the
-    voxel mean or centre. Dividing by it puts every feature in about [-1, 1]."""
-    half_extent = [(hi - lo) / 2 for lo, hi in zip(grid.range_min, grid.range_max, strict=True)]
-    half_voxel = [v / 2 for v in grid.voxel_size]
-    xy = half_extent[:2] if sensor_xy else half_voxel[:2]
-    scale = [*xy, half_extent[2], 1.0, *half_voxel] + (half_voxel if centre_offsets else [])
-    return torch.tensor(scale, dtype=torch.float32)
 
 
 @dataclass(frozen=True)
@@ -100,10 +77,9 @@ class VoxelSet:
 
     coords:     (V, 3) int64 ix, iy, iz in the grid.
     keys:       (V,) int64 linear keys, strictly increasing.
-    points:     (V, T, F) float32 x, y, z, r, x - mx, y - my, z - mz (metres, LiDAR frame;
-                x, y become x - cx, y - cy to the voxel centre without ``sensor_xy``), then,
-                if asked for, x - cx, y - cy, z - cz (F = 7 or 10); zero-padded beyond
-                ``num_points``.
+    points:     (V, T, F) float32 x, y, z, r, x - mx, y - my, z - mz (F = 7,
+                :data:`POINT_FEATURES`; metres, LiDAR frame, ``m`` the mean of the voxel's
+                kept points); zero-padded beyond ``num_points``.
     num_points: (V,) int64 points kept per voxel, 1..T.
     """
 
@@ -121,20 +97,13 @@ def voxelize(
     grid: VoxelGrid,
     max_points: int,
     generator: torch.Generator | None = None,
-    centre_offsets: bool = False,
-    sensor_xy: bool = True,
 ) -> VoxelSet:
     """Group ``points (N, 4)`` x, y, z, r (LiDAR frame, metres) into the voxels of ``grid``.
 
     Points outside the grid are dropped. A voxel with more than ``max_points`` (T) points keeps
     a random T of them (VoxelNet's random sampling, seeded by ``generator``; without one the
-    first T in input order are kept, which is deterministic). ``centre_offsets`` appends each
-    point's offset to its voxel's centre (PointPillars' addition): without it a translation-
-    invariant network cannot tell where inside a voxel the points lie, which bounds box
-    localisation by the voxel size. ``sensor_xy=False`` replaces the absolute x, y by the offsets
-    to the voxel centre, so that a voxel's input (and feature) depends on the points inside it
-    and not on where the sensor stands: VFF moves a sender's voxel features into the receiver's
-    grid, where the sender's absolute coordinates describe the wrong place. Returns tensors on
+    first T in input order are kept, which is deterministic). Each kept point is augmented with
+    its offset to the mean of its voxel's kept points (VoxelNet's 7-d input). Returns tensors on
     the input's device.
     """
     if points.ndim != 2 or points.shape[1] < 4:
@@ -170,14 +139,9 @@ def voxelize(
     mean = buf[:, :, :3].sum(dim=1) / num_points[:, None].float()  # (V, 3) over kept points
     mask = (torch.arange(max_points, device=device)[None, :] < num_points[:, None])[..., None]
     offsets = (buf[:, :, :3] - mean[:, None, :]) * mask
-    coords = grid.coords(unique_keys)
-    parts = [buf, offsets]  # (V, T, 4) x, y, z, r; (V, T, 3) offsets to the mean
-    if centre_offsets or not sensor_xy:
-        to_centre = (buf[:, :, :3] - grid.centres(coords)[:, None, :]) * mask  # (V, T, 3)
-        if not sensor_xy:
-            parts[0] = torch.cat([to_centre[:, :, :2], buf[:, :, 2:]], dim=2)
-        if centre_offsets:
-            parts.append(to_centre)
     return VoxelSet(
-        coords=coords, keys=unique_keys, points=torch.cat(parts, dim=2), num_points=num_points
+        coords=grid.coords(unique_keys),
+        keys=unique_keys,
+        points=torch.cat([buf, offsets], dim=2),  # (V, T, 4) x, y, z, r + (V, T, 3) offsets
+        num_points=num_points,
     )

@@ -1,8 +1,9 @@
 """Anchors and their training targets (VoxelNet §3.1).
 
-Anchors sit at the centres of the RPN output cells (``output_stride`` voxels: 2 in VoxelNet),
-one per yaw of the :class:`~fcooper.model.config.AnchorConfig`. Flattened order is
-``(H', W', A)``, matching the heads' ``(B, A, H', W')`` outputs permuted to ``(B, H', W', A)``.
+Anchors sit at the centres of the RPN output cells (:data:`~fcooper.model.rpn.RPN_STRIDE`
+voxels: 2, as in VoxelNet), one per yaw of the :class:`~fcooper.model.config.AnchorConfig`.
+Flattened order is ``(H', W', A)``, matching the heads' ``(B, A, H', W')`` outputs permuted to
+``(B, H', W', A)``.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ import torch
 from fcooper.geometry import bev_iou
 from fcooper.model.coder import encode_boxes
 from fcooper.model.config import DetectorConfig
+from fcooper.model.rpn import RPN_STRIDE
 
 __all__ = ["AnchorTargets", "assign_targets", "make_anchors"]
 
@@ -23,7 +25,7 @@ def make_anchors(config: DetectorConfig) -> torch.Tensor:
     """All anchors ``(H' * W' * A, 7)`` float32: x, y, z, l, w, h, yaw — LiDAR frame, metres."""
     grid = config.grid
     nx, ny, _ = grid.grid_size
-    s = config.output_stride
+    s = RPN_STRIDE
     xs = grid.range_min[0] + (np.arange(nx // s) + 0.5) * s * grid.voxel_size[0]
     ys = grid.range_min[1] + (np.arange(ny // s) + 0.5) * s * grid.voxel_size[1]
     yaws = np.asarray(config.anchors.yaws)

@@ -46,13 +46,14 @@ class DetectorConfig:
 
     The stages and their outputs (``B`` = batch):
 
-    - VFE: ``(V, T, F)`` augmented points (F = 7, or 10 with ``centre_offsets``) -> voxel
-      features ``(V, C)``, ``C = vfe[-1]``;
+    - VFE: ``(V, T, 7)`` augmented points (VoxelNet's x, y, z, r and offsets to the voxel mean)
+      -> voxel features ``(V, C)``, ``C = vfe[-1]``;
     - middle: dense ``(B, C, nz, ny, nx)`` -> Conv3d layers ``middle`` -> reshape to
       ``(B, C' * nz', ny, nx)`` (the paper's 64 x 2 -> 128) -> optional Conv2d layers
-      ``bev_middle`` -> spatial map ``(B, S, ny, nx)``, 0 in empty columns if ``sparse_spatial``;
-    - RPN: ``(B, S, ny, nx)`` -> score ``(B, A, ny/s, nx/s)`` and boxes ``(B, 7A, ny/s, nx/s)``,
-      ``s = output_stride``.
+      ``bev_middle`` -> spatial map ``(B, S, ny, nx)``, exactly 0 in BEV columns without a voxel
+      (so "missing = 0" holds for SFF, DESIGN.md §6);
+    - RPN: ``(B, S, ny, nx)`` -> score ``(B, A, ny/2, nx/2)`` and boxes ``(B, 7A, ny/2, nx/2)``
+      (anchors every two voxels, as in VoxelNet: :data:`fcooper.model.rpn.RPN_STRIDE`).
     """
 
     name: str
@@ -63,25 +64,7 @@ class DetectorConfig:
     bev_middle: tuple[int, ...]  # Conv2d output channels after the z reshape (may be empty)
     rpn_blocks: tuple[tuple[int, int], ...]  # per block: (channels, convs after the strided one)
     rpn_up: int  # channels of each upsampled block before concatenation
-    # Input cells per RPN output cell along x and y: 2 in VoxelNet (anchors every two voxels);
-    # 1 upsamples every block to the input resolution, adds the input map itself (the finest
-    # detail there is) and mixes them with a 1x1 conv, so anchors sit at every BEV cell.
-    output_stride: int = 2
     bev_kernel: int = 3  # kernel of the bev_middle Conv2d layers
-    # Append each point's offset to its voxel centre to the VFE input (PointPillars); the
-    # paper's VoxelNet input has only the offsets to the voxel mean.
-    centre_offsets: bool = False
-    # Feed the VFE the points' x, y in the sensor frame (VoxelNet); False puts the offsets to the
-    # voxel centre in their place, so that a voxel feature does not say where its sender stood.
-    sensor_xy: bool = True
-    # Divide each VFE input feature by its typical magnitude (fcooper.voxel.point_feature_scale):
-    # in metres a voxel's shape (offsets within +-0.25 m) is a hundredth of its position
-    # (+-32 m) at the first layer's input, and Adam's steps are the same size for both weights.
-    normalise_inputs: bool = False
-    # Zero the spatial map wherever the BEV column holds no voxel, so that the map is as sparse
-    # as the cloud (BatchNorm's shift would otherwise give empty cells a constant non-zero
-    # vector) and "missing = 0" holds for SFF (DESIGN.md §6).
-    sparse_spatial: bool = True
     anchors: AnchorConfig = field(default_factory=AnchorConfig)
     # Paper eq. 3: alpha weighs the negatives' BCE, beta the positives'.
     alpha: float = 1.0
@@ -119,8 +102,6 @@ class DetectorConfig:
             raise ConfigError(
                 f"preset {self.name!r}: refine_channels must be >= 0 and refine_passes >= 1"
             )
-        if self.output_stride not in (1, 2):
-            raise ConfigError(f"preset {self.name!r}: output_stride must be 1 or 2")
         nx, ny, _ = self.grid.grid_size
         stride = 2 ** len(self.rpn_blocks)
         if nx % stride or ny % stride:

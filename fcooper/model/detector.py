@@ -26,7 +26,7 @@ from fcooper.model.nms import nms_vote
 from fcooper.model.refine import BoxRefiner
 from fcooper.model.rpn import RPN
 from fcooper.model.vfe import VoxelFeatureEncoder
-from fcooper.voxel import VoxelSet, point_feature_scale, point_features, voxelize
+from fcooper.voxel import POINT_FEATURES, VoxelSet, voxelize
 
 __all__ = ["Detections", "Detector", "VoxelFeatures"]
 
@@ -65,7 +65,7 @@ class Detector(nn.Module):
     def __init__(self, config: DetectorConfig) -> None:
         super().__init__()
         self.config = config
-        self.vfe = VoxelFeatureEncoder(config.vfe, point_features(config.centre_offsets))
+        self.vfe = VoxelFeatureEncoder(config.vfe, POINT_FEATURES)
         self.middle = MiddleLayers(config)
         self.rpn = RPN(config)
         self.refiner: BoxRefiner | None = None
@@ -76,14 +76,6 @@ class Detector(nn.Module):
             self.refiner = BoxRefiner(config, sampled)
         self.anchors: torch.Tensor
         self.register_buffer("anchors", make_anchors(config), persistent=False)
-        # (F,) factor on the VFE input: 1 / typical magnitude, or 1 (VoxelNet's metres).
-        scale = point_feature_scale(config.grid, config.centre_offsets, config.sensor_xy)
-        self.input_factor: torch.Tensor
-        self.register_buffer(
-            "input_factor",
-            1.0 / scale if config.normalise_inputs else torch.ones_like(scale),
-            persistent=False,
-        )
 
     @property
     def device(self) -> torch.device:
@@ -92,33 +84,24 @@ class Detector(nn.Module):
     def voxelize(self, points: torch.Tensor, generator: torch.Generator | None = None) -> VoxelSet:
         """points: (N, 4) x, y, z, r, LiDAR frame -> the non-empty voxels of the grid."""
         cfg = self.config
-        return voxelize(
-            points.to(self.device),
-            cfg.grid,
-            cfg.max_points,
-            generator,
-            cfg.centre_offsets,
-            cfg.sensor_xy,
-        )
+        return voxelize(points.to(self.device), cfg.grid, cfg.max_points, generator)
 
     def voxel_features(self, voxels: VoxelSet) -> VoxelFeatures:
         """VFE-1, VFE-2, FCN: one C-vector per non-empty voxel."""
         if len(voxels) == 0:
             empty = torch.zeros((0, self.config.voxel_channels), device=self.device)
             return VoxelFeatures(voxels.coords, voxels.keys, empty)
-        points = voxels.points
-        if self.config.normalise_inputs:
-            points = points * self.input_factor
-        return VoxelFeatures(voxels.coords, voxels.keys, self.vfe(points, voxels.num_points))
+        features = self.vfe(voxels.points, voxels.num_points)
+        return VoxelFeatures(voxels.coords, voxels.keys, features)
 
     def spatial_features(self, tables: Sequence[VoxelFeatures]) -> torch.Tensor:
-        """Middle layers over a batch of voxel tables -> spatial maps ``(B, S, ny, nx)``; with
-        ``sparse_spatial`` the cells of BEV columns without a voxel are exactly 0."""
+        """Middle layers over a batch of voxel tables -> spatial maps ``(B, S, ny, nx)``, exactly 0
+        in the cells of BEV columns without a voxel: the map is as sparse as the cloud
+        (BatchNorm's shift would otherwise give empty cells a constant non-zero vector), and
+        "missing = 0" holds for SFF (DESIGN.md §6)."""
         grid_size = self.config.grid.grid_size
         dense = scatter_voxels([t.features for t in tables], [t.coords for t in tables], grid_size)
         spatial = self.middle(dense)
-        if not self.config.sparse_spatial:
-            return spatial
         nx, ny, _ = grid_size
         occupied = spatial.new_zeros((len(tables), ny * nx))
         for b, t in enumerate(tables):
@@ -127,7 +110,7 @@ class Detector(nn.Module):
 
     def rpn_outputs(self, spatial: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Spatial maps ``(B, S, H, W)`` -> score logits ``(B, K)`` and residuals ``(B, K, 7)``,
-        K = H/s * W/s * A in the anchors' order (s = output_stride)."""
+        K = H/s * W/s * A in the anchors' order (s = 2, :data:`fcooper.model.rpn.RPN_STRIDE`)."""
         scores, deltas, _ = self.rpn_maps(spatial)
         return scores, deltas
 

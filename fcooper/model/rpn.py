@@ -2,9 +2,8 @@
 
 Three blocks, each a stride-2 conv followed by ``n`` convs; each block's output is upsampled to
 half the input resolution, the three are concatenated and two 1x1 heads give, per anchor, a
-score logit and the 7 box residuals of the box coder (paper eq. 2). With ``output_stride`` 1
-the blocks are upsampled to the input resolution instead and concatenated with the input map
-itself, and a 1x1 conv mixes them before the heads.
+score logit and the 7 box residuals of the box coder (paper eq. 2). The output stride is fixed
+at :data:`RPN_STRIDE` (anchors every two voxels, as in VoxelNet).
 """
 
 from __future__ import annotations
@@ -14,7 +13,11 @@ from torch import nn
 
 from fcooper.model.config import DetectorConfig
 
-__all__ = ["RPN"]
+__all__ = ["RPN", "RPN_STRIDE"]
+
+# Input cells per RPN output cell along x and y (VoxelNet's 2). A stride-1 RPN (anchors on
+# every BEV cell) was tried and was over the edge budget.
+RPN_STRIDE = 2
 
 
 def _conv(cin: int, cout: int, stride: int) -> list[nn.Module]:
@@ -26,8 +29,8 @@ def _conv(cin: int, cout: int, stride: int) -> list[nn.Module]:
 
 
 class RPN(nn.Module):
-    """``(B, S, H, W)`` -> scores ``(B, A, H/s, W/s)`` logits, boxes ``(B, 7A, H/s, W/s)``,
-    ``s = config.output_stride``."""
+    """``(B, S, H, W)`` -> scores ``(B, A, H/2, W/2)`` logits, boxes ``(B, 7A, H/2, W/2)``
+    (stride :data:`RPN_STRIDE`)."""
 
     def __init__(self, config: DetectorConfig) -> None:
         super().__init__()
@@ -40,7 +43,7 @@ class RPN(nn.Module):
             for _ in range(repeats):
                 layers += _conv(channels, channels, 1)
             self.blocks.append(nn.Sequential(*layers))
-            factor = 2 ** (k + 1) // config.output_stride  # block k sits at stride 2^(k+1)
+            factor = 2 ** (k + 1) // RPN_STRIDE  # block k sits at stride 2^(k+1)
             self.ups.append(
                 nn.Sequential(
                     nn.ConvTranspose2d(channels, config.rpn_up, factor, factor, bias=False),
@@ -50,13 +53,6 @@ class RPN(nn.Module):
             )
             cin = channels
         width = config.rpn_up * len(config.rpn_blocks)
-        self.fine: nn.Module | None = None
-        if config.output_stride == 1:
-            self.fine = nn.Sequential(
-                nn.Conv2d(width + config.spatial_channels, width, 1, bias=False),
-                nn.BatchNorm2d(width, eps=1e-3, momentum=0.01),
-                nn.ReLU(inplace=True),
-            )
         self.score = nn.Conv2d(width, anchors, 1, bias=True)
         self.box = nn.Conv2d(width, 7 * anchors, 1)
         # Start with a low objectness prior (~1%) so the negatives' loss does not swamp the
@@ -74,14 +70,10 @@ class RPN(nn.Module):
         return self.score(features), self.box(features)
 
     def features(self, spatial: torch.Tensor) -> torch.Tensor:
-        """``(B, S, H, W)`` -> the heads' input ``(B, up * blocks, H/s, W/s)``."""
+        """``(B, S, H, W)`` -> the heads' input ``(B, up * blocks, H/2, W/2)``."""
         x = spatial
         ups = []
         for block, up in zip(self.blocks, self.ups, strict=True):
             x = block(x)
             ups.append(up(x))
-        if self.fine is not None:
-            features = self.fine(torch.cat([*ups, spatial], dim=1))  # (B, up * blocks, H, W)
-        else:
-            features = torch.cat(ups, dim=1)  # (B, up * blocks, H/2, W/2)
-        return features
+        return torch.cat(ups, dim=1)

@@ -5,14 +5,14 @@ and nothing else, so it loads with ``torch.load(weights_only=True)``: no pickled
 ``config`` is the preset's full definition as JSON: a preset whose definition changed since the
 file was written (same tensor shapes, other meaning, e.g. another VFE input) is refused rather
 than loaded into the wrong model (post-processing and loss weights may change); files written
-before the field existed load unchecked. Beside it, ``NAME.json`` is the manifest: preset, the
-file's SHA-256 (the *model hash* the wire format and the edge check, the paper's "same model"
-assumption), and whatever the producer records — command, seeds, metrics.
+before the field existed load unchecked, and a record naming a knob this version no longer has
+loads only if it holds the one value the code now always uses. Beside it, ``NAME.json`` is the
+manifest: preset, the file's SHA-256 (the *model hash* the wire format and the edge check, the
+paper's "same model" assumption), and whatever the producer records — command, seeds, metrics.
 """
 
 from __future__ import annotations
 
-import contextlib
 import hashlib
 import json
 from dataclasses import MISSING, asdict, dataclass, fields
@@ -25,7 +25,6 @@ from torch import nn
 from fcooper.errors import WeightsError
 from fcooper.model.config import DetectorConfig, get_preset
 from fcooper.model.detector import Detector
-from fcooper.voxel import point_feature_scale
 
 __all__ = [
     "SHIPPED_WEIGHTS",
@@ -89,14 +88,53 @@ _NOT_COMPUTED = frozenset(
 )
 
 
+# Knobs removed from DetectorConfig (negative experiments, docs/experiments.md), each with the
+# one value the code now always uses (its old default). A record holding that value describes
+# the model this version builds; any other value, one it can no longer build.
+_REMOVED = {
+    "centre_offsets": False,  # no offsets to the voxel centre in the VFE input
+    "sensor_xy": True,  # the VFE sees the points' sensor-frame x, y
+    "normalise_inputs": False,  # the VFE input in metres
+    "output_stride": 2,  # fcooper.model.rpn.RPN_STRIDE
+    "sparse_spatial": True,  # the spatial map is 0 in BEV columns without a voxel
+}
+
+
+def _record(saved: object) -> dict[str, Any] | None:
+    """A weights file's ``config`` record as a dict; None if it is not readable JSON of one."""
+    if not isinstance(saved, str):
+        return None
+    try:
+        old = json.loads(saved)
+    except json.JSONDecodeError:
+        return None
+    return old if isinstance(old, dict) else None
+
+
+def _unsupported(old: dict[str, Any]) -> str | None:
+    """Why the saved record ``old`` describes a model this version cannot build (a removed knob
+    at another value than the one now fixed), or None."""
+    used = [
+        f"{k}={json.dumps(old[k])}" for k, fixed in _REMOVED.items() if k in old and old[k] != fixed
+    ]
+    if not used:
+        return None
+    return f"written with {', '.join(used)}, which this version no longer supports"
+
+
 def _config_changes(saved: str, current: DetectorConfig) -> list[str]:
     """Fields of ``current`` that differ from the ``saved`` record, post-processing and loss
     weights aside. A field added since the record was written counts as its default there
-    (e.g. a new option that is off by default)."""
-    try:
-        old = json.loads(saved)
-    except (TypeError, json.JSONDecodeError):
+    (e.g. a new option that is off by default); a field removed since counts as unchanged if
+    the record holds the value the code now always uses, and raises :class:`WeightsError`
+    (naming it) if not."""
+    old = _record(saved)
+    if old is None:
         return ["config (unreadable)"]
+    if reason := _unsupported(old):
+        raise WeightsError(reason)
+    for k in _REMOVED:
+        old.pop(k, None)
     new = json.loads(config_record(current))
     for f in fields(DetectorConfig):
         if f.name not in old and f.default is not MISSING:
@@ -179,7 +217,11 @@ def load_detector(path: Path | str, device: str | torch.device = "cpu") -> Loade
     p = Path(path)
     blob = _read_blob(p)
     detector = Detector(get_preset(str(blob["preset"])))
-    if "config" in blob and (changed := _config_changes(blob["config"], detector.config)):
+    try:
+        changed = _config_changes(blob["config"], detector.config) if "config" in blob else []
+    except WeightsError as exc:
+        raise WeightsError(f"{p}: {exc}; retrain or check out the code it came from") from None
+    if changed:
         raise WeightsError(
             f"{p}: written for another definition of preset {detector.config.name!r} "
             f"(changed: {', '.join(changed)}); retrain or check out the code it came from"
@@ -209,7 +251,6 @@ class InitRecord:
     manifest: dict[str, Any]
     fresh: list[str]  # tensors left at their new initialisation (absent or reshaped there)
     grown: list[str]  # weights embedded in zeros because their inputs or kernel grew
-    rescaled: list[str]  # the first VFE weight, when normalise_inputs differs from the file's
 
 
 def _grown(old: torch.Tensor, layer: nn.Module) -> torch.Tensor | None:
@@ -240,17 +281,20 @@ def _grown(old: torch.Tensor, layer: nn.Module) -> torch.Tensor | None:
 def init_from(detector: Detector, path: Path | str) -> InitRecord:
     """Start ``detector`` from the weights file ``path`` (fine-tuning): every tensor whose name
     and shape match is copied, a weight whose inputs or kernel grew is embedded in zeros (see
-    :func:`_grown`: new VFE inputs appended, a 1x1 conv widened to 3x3), the rest keep their
-    fresh initialisation; if ``normalise_inputs`` differs from the file's preset the first VFE
-    layer is rescaled to match. Everything not copied as is gets listed.
+    :func:`_grown`: a 1x1 conv widened to 3x3, the refiner given the RPN's features too), the
+    rest keep their fresh initialisation. Everything not copied as is gets listed.
 
     Unlike :func:`load_detector` this accepts a file of an older definition of the same preset
-    (e.g. another RPN head); it refuses one of another preset or one sharing no tensor.
+    (e.g. another RPN head); it refuses one of another preset, one sharing no tensor, and one
+    written with a removed knob at another value than the one now fixed (its tensors would
+    mean something else here).
     """
     p = Path(path)
     blob = _read_blob(p)
     if blob["preset"] != detector.config.name:
         raise WeightsError(f"{p}: preset {blob['preset']!r}, not {detector.config.name!r}")
+    if (old := _record(blob.get("config"))) is not None and (reason := _unsupported(old)):
+        raise WeightsError(f"{p}: {reason}")
     got = blob["state_dict"]
     state = detector.state_dict()
     same = {k: v for k, v in got.items() if k in state and tuple(v.shape) == tuple(state[k].shape)}
@@ -265,39 +309,13 @@ def init_from(detector: Detector, path: Path | str) -> InitRecord:
         and (g := _grown(v, detector.get_submodule(k.removesuffix(".weight")))) is not None
     }
     detector.load_state_dict(same | grown, strict=False)
-    rescaled = _rescale_inputs(detector, blob.get("config"))
     digest = file_sha256(p)
     return InitRecord(
         digest,
         _read_manifest(p, digest),
         sorted(set(state) - set(same) - set(grown)),
         sorted(grown),
-        rescaled,
     )
-
-
-_FIRST_VFE = "vfe.vfe.0.pointwise.0"
-
-
-def _rescale_inputs(detector: Detector, saved: object) -> list[str]:
-    """If the file's preset (its ``saved`` config record; none: an old file, metres) fed the
-    VFE metres and ``detector`` normalises its inputs, or the reverse, scale the first VFE
-    layer's columns so that it computes what it did; returns the weights so changed."""
-    was = False
-    if isinstance(saved, str):
-        with contextlib.suppress(json.JSONDecodeError, AttributeError):
-            was = bool(json.loads(saved).get("normalise_inputs", False))
-    cfg = detector.config
-    if was == cfg.normalise_inputs:
-        return []
-    layer = detector.get_submodule(_FIRST_VFE)
-    if not isinstance(layer, nn.Linear):
-        raise TypeError(f"{_FIRST_VFE} is a {type(layer).__name__}, expected the first VFE Linear")
-    weight = layer.weight  # (out, F)
-    scale = point_feature_scale(cfg.grid, cfg.centre_offsets, cfg.sensor_xy).to(weight)
-    with torch.no_grad():  # input x / scale needs weight * scale, and the reverse
-        weight.mul_(scale if cfg.normalise_inputs else 1.0 / scale)
-    return [f"{_FIRST_VFE}.weight"]
 
 
 def update_manifest(weights: Path, fields: dict[str, Any]) -> dict[str, Any]:

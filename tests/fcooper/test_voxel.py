@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from fcooper.voxel import VoxelGrid, point_feature_scale, voxelize
+from fcooper.voxel import POINT_FEATURES, VoxelGrid, voxelize
 
 GRID = VoxelGrid((0.0, -2.0, -1.0), (4.0, 2.0, 1.0), (1.0, 1.0, 1.0))  # 4 x 4 x 2 voxels
 
@@ -34,7 +34,7 @@ def test_voxelize_groups_and_augments() -> None:
     assert v.keys.tolist() == sorted(v.keys.tolist())
     assert v.coords.tolist() == [[0, 0, 0], [3, 3, 1]]
     assert v.num_points.tolist() == [2, 1]
-    assert v.points.shape == (2, 4, 7)
+    assert v.points.shape == (2, 4, 7) and POINT_FEATURES == 7  # VoxelNet's input
     first = v.points[0]
     torch.testing.assert_close(first[:2, :4], pts[:2])
     mean = pts[:2, :3].mean(dim=0)
@@ -68,41 +68,3 @@ def test_empty_and_bad_input() -> None:
         voxelize(torch.zeros((5, 3)), GRID, 3)
     with pytest.raises(ValueError, match="empty or inverted"):
         VoxelGrid((0, 0, 0), (0, 1, 1), (1, 1, 1))
-
-
-def test_centre_offsets_locate_points_inside_their_voxel() -> None:
-    pts = torch.tensor([[0.2, -1.8, -0.9, 0.1], [0.6, -1.4, -0.5, 0.3], [3.9, 1.1, 0.5, 0.9]])
-    plain = voxelize(pts, GRID, max_points=4)
-    v = voxelize(pts, GRID, max_points=4, centre_offsets=True)
-    assert v.points.shape == (2, 4, 10)
-    torch.testing.assert_close(v.points[..., :7], plain.points)  # VoxelNet part unchanged
-    centres = torch.tensor([[0.5, -1.5, -0.5], [3.5, 1.5, 0.5]])
-    torch.testing.assert_close(v.points[0, :2, 7:], pts[:2, :3] - centres[0])
-    torch.testing.assert_close(v.points[1, 0, 7:], torch.tensor([0.4, -0.4, 0.0]))
-    assert torch.all(v.points[0, 2:] == 0) and torch.all(v.points[1, 1:] == 0)  # padding
-
-
-def test_voxel_input_without_sensor_xy_is_the_same_wherever_the_sensor_stands() -> None:
-    pts = torch.tensor([[0.2, -1.8, -0.9, 0.1], [0.6, -1.4, -0.5, 0.3], [3.9, 1.1, 0.5, 0.9]])
-    plain = voxelize(pts, GRID, max_points=4)
-    v = voxelize(pts, GRID, max_points=4, sensor_xy=False)
-    centres = torch.tensor([[0.5, -1.5], [3.5, 1.5]])
-    torch.testing.assert_close(v.points[0, :2, :2], pts[:2, :2] - centres[0])
-    torch.testing.assert_close(v.points[..., 2:], plain.points[..., 2:])  # z, r, mean offsets
-    # The first voxel seen from a sensor standing two voxels away: same input, other voxel.
-    moved = voxelize(pts[:2] + torch.tensor([2.0, 1.0, 0.0, 0.0]), GRID, 4, sensor_xy=False)
-    torch.testing.assert_close(moved.points, v.points[:1])
-    torch.testing.assert_close(moved.coords, v.coords[:1] + torch.tensor([2, 1, 0]))
-
-
-def test_point_feature_scale_puts_every_input_near_unit_range() -> None:
-    grid = VoxelGrid((-32.0, -32.0, -3.0), (32.0, 32.0, 1.0), (0.5, 0.5, 2.0))
-    scale = point_feature_scale(grid, centre_offsets=True, sensor_xy=True)
-    assert scale.tolist() == [32, 32, 2, 1, 0.25, 0.25, 1, 0.25, 0.25, 1]
-    assert point_feature_scale(grid, False, sensor_xy=False).tolist()[:2] == [0.25, 0.25]
-    gen = torch.Generator().manual_seed(0)
-    points = torch.rand((5000, 4), generator=gen) * torch.tensor([64.0, 64.0, 4.0, 1.0])
-    points -= torch.tensor([32.0, 32.0, 3.0, 0.0])
-    voxels = voxelize(points, grid, 8, centre_offsets=True)
-    real = voxels.points[torch.arange(8)[None, :] < voxels.num_points[:, None]]
-    assert (real.abs() <= 2 * scale).all()  # absolute z spans [-3, 1]; offsets to the mean a voxel

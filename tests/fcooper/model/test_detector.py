@@ -7,9 +7,10 @@ from dataclasses import replace
 import pytest
 import torch
 
-from fcooper.errors import ConfigError
 from fcooper.model import Detector, assign_targets, detection_loss, get_preset
-from fcooper.voxel import VoxelGrid
+from fcooper.model.middle import scatter_voxels
+from fcooper.model.rpn import RPN_STRIDE
+from fcooper.voxel import POINT_FEATURES, VoxelGrid
 
 
 def _cloud(n: int, seed: int, extent: float) -> torch.Tensor:
@@ -78,9 +79,8 @@ def test_spatial_map_is_zero_exactly_where_no_voxel_is() -> None:
     with torch.no_grad():
         table = det.voxel_features(det.voxelize(cloud))
         (spatial,) = det.spatial_features([table])
-        dense = Detector(replace(get_preset("tiny"), sparse_spatial=False)).train()
-        dense.load_state_dict(det.state_dict())
-        (unmasked,) = dense.spatial_features([table])
+        grid_size = det.config.grid.grid_size
+        (unmasked,) = det.middle(scatter_voxels([table.features], [table.coords], grid_size))
     nx, _, _ = det.config.grid.grid_size
     occupied = torch.zeros(spatial.shape[1:], dtype=torch.bool)
     occupied.view(-1)[table.coords[:, 1] * nx + table.coords[:, 0]] = True
@@ -89,30 +89,19 @@ def test_spatial_map_is_zero_exactly_where_no_voxel_is() -> None:
     torch.testing.assert_close(spatial[:, occupied], unmasked[:, occupied])
 
 
-def test_centre_offsets_widen_the_vfe_input() -> None:
-    lite = get_preset("lite")
-    assert not lite.centre_offsets  # VoxelNet's 7-d input (README "The detector")
-    det = Detector(replace(lite, centre_offsets=True)).eval()
-    voxels = det.voxelize(_cloud(300, 4, 10.0))
-    assert voxels.points.shape[2] == 10
-    with torch.no_grad():
-        assert det.voxel_features(voxels).features.shape == (len(voxels), 32)
-
-
-def test_output_stride_one_puts_an_anchor_on_every_cell() -> None:
-    cfg = replace(get_preset("tiny"), output_stride=1)
-    det = Detector(cfg).eval()
+@pytest.mark.parametrize("name", ["paper", "lite", "tiny"])
+def test_presets_build_voxelnets_vfe_input_and_stride_two_rpn(name: str) -> None:
+    cfg = get_preset(name)
+    det = Detector(cfg)
+    assert det.vfe.vfe[0].pointwise[0].in_features == POINT_FEATURES == 7
     nx, ny, _ = cfg.grid.grid_size
-    with torch.no_grad():
-        spatial = det.spatial_features([det.voxel_features(det.voxelize(_cloud(2000, 0, 12.0)))])
-        scores, deltas = det.rpn(spatial)
-        assert scores.shape == (1, 2, ny, nx) and deltas.shape == (1, 14, ny, nx)
-        assert len(det.anchors) == ny * nx * 2
-        assert torch.allclose(det.anchors[:2, :2], torch.tensor([[-15.75, -15.75]] * 2))
-        (out,) = det([_cloud(2000, 0, 12.0)])
-    assert out.boxes.shape[1] == 7
-    with pytest.raises(ConfigError, match="output_stride"):
-        replace(cfg, output_stride=4)
+    assert RPN_STRIDE == 2 and len(det.anchors) == (nx // 2) * (ny // 2) * 2
+    # The knobs of negative experiments are gone, not switchable (docs/experiments.md).
+    for knob in ("centre_offsets", "sensor_xy", "normalise_inputs", "sparse_spatial"):
+        with pytest.raises(TypeError):
+            replace(cfg, **{knob: True})
+    with pytest.raises(TypeError):
+        replace(cfg, output_stride=1)
 
 
 def test_box_weights_scale_the_regression_term() -> None:
@@ -127,19 +116,3 @@ def test_box_weights_scale_the_regression_term() -> None:
     double = detection_loss(scores, deltas, targets, replace(cfg, box_weights=(2.0,) * 7))
     assert torch.isclose(double.regression, 2 * base.regression)
     assert torch.isclose(double.total - base.total, base.regression)
-
-
-def test_normalised_inputs_only_rescale_the_first_vfe_layer() -> None:
-    """With ``normalise_inputs`` the VFE sees each feature divided by its typical magnitude:
-    scaling the first layer's columns by that magnitude gives back the detector in metres."""
-    torch.manual_seed(0)
-    metres = Detector(get_preset("tiny")).eval()
-    unit = Detector(replace(get_preset("tiny"), normalise_inputs=True)).eval()
-    unit.load_state_dict(metres.state_dict())
-    assert not torch.equal(unit.input_factor, metres.input_factor)
-    with torch.no_grad():
-        unit.vfe.vfe[0].pointwise[0].weight.div_(unit.input_factor)
-        cloud = _cloud(3000, 1, 30.0) - torch.tensor([15.0, 0.0, 0.0, 0.0])
-        maps = [d.spatial_features([d.voxel_features(d.voxelize(cloud))]) for d in (metres, unit)]
-    assert maps[0].abs().sum() > 0
-    torch.testing.assert_close(maps[0], maps[1], atol=1e-4, rtol=1e-4)
