@@ -3,7 +3,8 @@
 Selections: all channels; a key range and a minimal range in the paper's proportions (its
 55-99 and 95-99 of 128 channels, scaled to the preset's S); and the top-k of the ranking that
 ``fcooper rank-channels`` stored in the weights' manifest. Test split, cooperative truth.
-Writes benchmarks/results/channels.{md,json}. Run: ``python benchmarks/channels.py``.
+Writes benchmarks/results/channels.{md,json} (``--out DIR``: into DIR instead), with one progress
+line per step on stderr. Run: ``python benchmarks/channels.py``.
 """
 
 from __future__ import annotations
@@ -11,28 +12,35 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-from fcooper.cooperative import CooperativeDetector, FusionSettings
-from fcooper.lab.datasets import DataSpec, scene_set
+from fcooper.cooperative import CooperativeDetector
+from fcooper.lab.datasets import DataSpec, default_data_root, scene_set
 from fcooper.lab.evaluate import eval_frames, overall_ap
-from fcooper.lab.machine import benchmark_options, machine_info, run_benchmark, write_results
+from fcooper.lab.machine import (
+    StepLog,
+    benchmark_options,
+    machine_info,
+    run_benchmark,
+    write_results,
+)
 from fcooper.lab.report import percent
 from fcooper.lab.samples import GroundTruth
-from fcooper.model.weights import load_detector
+from fcooper.model.weights import SHIPPED_WEIGHTS, load_detector
 from fcooper.reducers import channel_range, top_k
 
 # --- configuration -------------------------------------------------------------------------
-WEIGHTS = Path("fcooper/weights/lite.pt")
+WEIGHTS = SHIPPED_WEIGHTS  # the package's weights, wherever it is installed
 SCENES = 4  # per scenario and sensor, test split (the scenes of Table 1)
 FRAMES = 2  # the first captures only, to keep the sweep short
 MIN_POINTS = 5
 TOP_K = (2, 4, 8, 16, 32)
-DATA = Path("runs/data")
+DATA = default_data_root()  # $FCOOPER_DATA, else ~/.cache/fcooper/data
 OUT = Path(__file__).parent / "results" / "channels"
 # -------------------------------------------------------------------------------------------
 
 
 def main() -> None:
     args = benchmark_options(__doc__, OUT, weights=WEIGHTS, scenes=SCENES, frames=FRAMES, data=DATA)
+    log = StepLog("channels")
     loaded = load_detector(args.weights)
     det = loaded.detector
     S = det.config.spatial_channels
@@ -54,13 +62,15 @@ def main() -> None:
             det.config.grid,
             MIN_POINTS,
             GroundTruth.COOPERATIVE,
+            progress=log.counter("simulate test scenes"),
         )
     )
-    results = {"single vehicle": overall_ap(eval_frames(det, samples, "none"))}
-    for name, channels in selections.items():
-        coop = CooperativeDetector(det, FusionSettings(channels=channels))
-        results[name] = overall_ap(eval_frames(coop, samples, "sff"))
-        print(name, results[name], flush=True)
+    single = eval_frames(det, samples, "none", progress=log.counter("single vehicle"))
+    results = {"single vehicle": overall_ap(single)}
+    for k, (name, channels) in enumerate(selections.items()):
+        coop = CooperativeDetector(det, channels=channels, model_id=loaded.model_id)
+        stage = f"sff {name} ({k + 1}/{len(selections)})"
+        results[name] = overall_ap(eval_frames(coop, samples, "sff", progress=log.counter(stage)))
     info = machine_info()
     cols = [f"{li} {r}" for li in ("vlp16", "hdl64") for r in ("near", "far", "all")]
     lines = [

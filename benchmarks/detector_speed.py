@@ -3,8 +3,8 @@
 Vehicle part: voxelize + VFE (VFF payload), + middle layers (SFF payload), on a simulated
 HDL-64E frame (~110-120k points). Edge part: RPN + decoding + NMS on one spatial map. Medians
 over REPEATS runs (paper: a tenth) after WARMUP, inference mode, batch 1, for each torch thread
-count. Writes
-benchmarks/results/detector_speed.{md,json}. Run: ``python benchmarks/detector_speed.py``.
+count. Writes benchmarks/results/detector_speed.{md,json} (``--out DIR``: into DIR instead).
+Run: ``python benchmarks/detector_speed.py``.
 """
 
 from __future__ import annotations

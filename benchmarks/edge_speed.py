@@ -1,109 +1,127 @@
-"""Edge-side cost of fusion: fuse two neighbours into a receiver, then RPN + NMS (DESIGN.md §9).
+"""Edge-side cost of one receiver with two neighbours: decode, fuse, middle, RPN, NMS, refine.
 
-The vehicles' voxel tables / spatial maps are computed beforehand (they arrive over the wire);
-timed are ``vff`` + middle + RPN + NMS, and ``sff`` + RPN + NMS, for a receiver with two
-neighbours, medians over REPEATS; "RPN + NMS" includes the box refinement of presets that have
-one, which is also timed on its own (all its passes, on the receiver's boxes). Wire decoding is
-measured by benchmarks/payload.py. Writes benchmarks/results/edge_speed.{md,json}. Run:
-``python benchmarks/edge_speed.py``.
+Three vehicles of a simulated test scene extract their payloads as vehicles would
+(``fcooper.vehicle.extract``) and encode them (f16 and u8, zstd); timed is what the edge does
+per receiver: decoding the three bodies, then ``fcooper.edge.fuse_and_detect``, whose own
+per-stage times (fuse, middle, RPN, NMS + voting, box refinement) are reported as medians over
+REPEATS, with the total (decode + fuse_and_detect). VFF, SFF (all channels) and late fusion,
+for each torch thread count. Budget (DESIGN.md §9): decode + fuse + RPN + NMS p50 <= 50 ms.
+Writes benchmarks/results/edge_speed.{md,json}. Run: ``python benchmarks/edge_speed.py``.
 """
 
 from __future__ import annotations
 
+import statistics
+import time
+from collections import defaultdict
 from pathlib import Path
 
 import torch
 
-from fcooper.fusion import sff, vff
-from fcooper.geometry import pose_to_matrix, relative_transform
-from fcooper.lab.machine import (
-    benchmark_options,
-    machine_info,
-    median_ms,
-    run_benchmark,
-    write_results,
-)
-from fcooper.model import Detector, get_preset
-from fcooper.model.weights import load_detector
+from fcooper.codec import WireFrame, decode, encode
+from fcooper.edge import FusionSettings, fuse_and_detect
+from fcooper.lab.machine import benchmark_options, machine_info, run_benchmark, write_results
+from fcooper.model.weights import SHIPPED_WEIGHTS, LoadedWeights, load_detector
 from fcooper.sim import SimConfig, simulate_frames
+from fcooper.vehicle import extract
 
 # --- configuration -------------------------------------------------------------------------
-WEIGHTS = Path("fcooper/weights/lite.pt")
+WEIGHTS = SHIPPED_WEIGHTS
 REPEATS = 30
 THREADS = (1, 2)
 TOL = 0.1
+VARIANTS = (("voxel", "f16"), ("voxel", "u8"), ("spatial", "f16"), ("boxes", "f32"))
 SCENES = [
     SimConfig(scenario="multi-lane", vehicles=3, frames=1, lidar=li, seed=20_000)
     for li in ("vlp16", "hdl64")
 ]
+STAGES = ("decode", "fuse", "middle", "rpn", "nms", "refine", "total")
 OUT = Path(__file__).parent / "results" / "edge_speed"
 # -------------------------------------------------------------------------------------------
 
 
-def _rows(det: Detector, config: SimConfig, repeats: int) -> list[dict[str, object]]:
+def _bodies(loaded: LoadedWeights, config: SimConfig, kind: str, dtype: str) -> list[bytes]:
+    """The three vehicles' encoded uploads of ``kind``, the receiver's first."""
     _, frames, _ = next(iter(simulate_frames(config)))
-    ids = sorted(frames)
-    with torch.inference_mode():
-        tables = [det.voxel_features(det.voxelize(torch.from_numpy(frames[v].points))) for v in ids]
-        maps = det.spatial_features(tables)
-    T_world_r = pose_to_matrix(frames[ids[0]].pose)
-    links = [relative_transform(T_world_r, pose_to_matrix(frames[v].pose)) for v in ids[1:]]
-    grid = det.config.grid
-    senders = list(zip(tables[1:], links, strict=True))
-    warps = list(zip(maps[1:], links, strict=True))
-    with torch.inference_mode():
-        fused = vff(tables[0], senders, grid, TOL).table
-        boxes = det.detect(maps[:1])[0].boxes
-        refine_maps = det.rpn_maps(maps[:1])[2][0]
-    rows: list[dict[str, object]] = []
-    for threads in THREADS:
-        torch.set_num_threads(threads)
-        with torch.inference_mode():
-            rows.append(
-                {
-                    "lidar": config.lidar,
-                    "threads": threads,
-                    "voxels": [len(t) for t in tables],
-                    "fused_voxels": len(fused),
-                    "vff_fuse_ms": median_ms(lambda: vff(tables[0], senders, grid, TOL), repeats),
-                    "vff_middle_rpn_nms_ms": median_ms(
-                        lambda: det.detect(det.spatial_features([fused])), repeats
-                    ),
-                    "sff_fuse_ms": median_ms(lambda: sff(maps[0], warps, grid), repeats),
-                    "rpn_nms_ms": median_ms(lambda: det.detect(maps[:1]), repeats),
-                    "boxes": len(boxes),
-                }
-            )
-            if det.refiner is not None:
-                rows[-1]["refine_ms"] = median_ms(lambda: det.refine(refine_maps, boxes), repeats)
-    return rows
+    out = []
+    for seq, vid in enumerate(sorted(frames)):
+        frame = frames[vid]
+        payload = extract(loaded.detector, frame.points, kind).payload
+        wire = WireFrame(vid, seq, frame.t, tuple(frame.pose), loaded.model_id, payload)
+        out.append(encode(wire, dtype=dtype))
+    return out
+
+
+def _time(loaded: LoadedWeights, bodies: list[bytes], repeats: int) -> dict[str, object]:
+    """Median ms per stage of decode + fuse_and_detect, after one warm-up run."""
+    settings = FusionSettings(tol=TOL)
+    samples: dict[str, list[float]] = defaultdict(list)
+    result = None
+    for k in range(repeats + 1):
+        start = time.perf_counter()
+        frames = [decode(b, "zstd") for b in bodies]
+        decoded = time.perf_counter()
+        result = fuse_and_detect(
+            loaded.detector, frames[0], frames[1:], settings, model=loaded.model_id
+        )
+        if k == 0:
+            continue  # warm-up
+        samples["decode"].append(decoded - start)
+        samples["total"].append(time.perf_counter() - start)
+        for stage, seconds in result.times.items():
+            samples[stage].append(seconds)
+    assert result is not None
+    row: dict[str, object] = {
+        f"{stage}_ms": 1e3 * statistics.median(v) for stage, v in samples.items()
+    }
+    row.update(
+        bytes=sum(len(b) for b in bodies),
+        fused=len(result.fused),
+        boxes=len(result.detections),
+    )
+    return row
 
 
 def main() -> None:
     args = benchmark_options(__doc__, OUT, weights=WEIGHTS, repeats=REPEATS)
-    det = (
-        load_detector(args.weights).detector
-        if args.weights.exists()
-        else Detector(get_preset("lite"))
-    )
-    rows = [row for config in SCENES for row in _rows(det.eval(), config, args.repeats)]
+    loaded = load_detector(args.weights)
+    rows: list[dict[str, object]] = []
+    with torch.inference_mode():
+        for config in SCENES:
+            for kind, dtype in VARIANTS:
+                bodies = _bodies(loaded, config, kind, dtype)
+                for threads in THREADS:
+                    torch.set_num_threads(threads)
+                    row: dict[str, object] = {
+                        "lidar": config.lidar,
+                        "kind": kind,
+                        "dtype": dtype,
+                        "threads": threads,
+                    }
+                    row.update(_time(loaded, bodies, args.repeats))
+                    rows.append(row)
     info = machine_info()
     lines = [
-        "# Edge: fusing two neighbours, then RPN + NMS (median ms, lite preset)",
+        "# Edge: one receiver and two neighbours, decode to boxes (median ms, lite preset)",
         "",
-        f"Machine: {info['cpu']}, {info['cores']} cores, torch {info['torch']}. Budget: "
-        "fusing two vehicles <= 10 ms; decode + fuse + RPN + NMS p50 <= 50 ms.",
+        f"Machine: {info['cpu']}, {info['cores']} cores, torch {info['torch']}. Weights "
+        f"`{loaded.model_id}`. Scene: multi-lane test seed 20000, three vehicles; the receiver "
+        "and both neighbours decoded per request. `nms` = decoding, NMS and box voting; "
+        "`refine` = all passes of the box refiner. Budget (DESIGN.md §9): decode + fuse + RPN "
+        "+ NMS p50 <= 50 ms, p99 <= 120 ms.",
         "",
-        "| sensor | threads | voxels (r, s1, s2) | VFF fuse | VFF middle+RPN+NMS "
-        "| SFF fuse | RPN+NMS | boxes | of which refinement |",
-        "|---|---:|---|---:|---:|---:|---:|---:|---:|",
+        "| sensor | payload | threads | kB (3 bodies) | "
+        + " | ".join(STAGES)
+        + " | fused | boxes |",
+        "|---|---|---:|---:|" + "---:|" * len(STAGES) + "---:|---:|",
     ]
     for r in rows:
+        cells = [f"{r[f'{s}_ms']:.1f}" if f"{s}_ms" in r else "-" for s in STAGES]
         lines.append(
-            f"| {r['lidar']} | {r['threads']} | {r['voxels']} | {r['vff_fuse_ms']:.1f} | "
-            f"{r['vff_middle_rpn_nms_ms']:.1f} | {r['sff_fuse_ms']:.1f} | "
-            f"{r['rpn_nms_ms']:.1f} | {r['boxes']} | "
-            + (f"{r['refine_ms']:.1f} |" if "refine_ms" in r else "off |")
+            f"| {r['lidar']} | {r['kind']} {r['dtype']} | {r['threads']} | "
+            f"{int(r['bytes']) / 1e3:.1f} | "  # type: ignore[call-overload]
+            + " | ".join(cells)
+            + f" | {r['fused']} | {r['boxes']} |"
         )
     write_results(args.out, {"machine": info, "rows": rows}, lines)
 

@@ -1,7 +1,8 @@
 """The paper's data-volume figure, measured on the wire: bytes and AP for every payload variant.
 
-For each test receiver sample, each neighbour's payload is produced as a vehicle would (features
--> reducer -> ``fcooper.codec.encode``), decoded as the edge would, and fused into the receiver
+For each test receiver sample, each neighbour's payload is produced as a vehicle would
+(``fcooper.vehicle.extract``: features -> reducer; then ``fcooper.codec.encode``), decoded as the
+edge would, and fused into the receiver's whole payload by ``fcooper.edge.fuse_and_detect``
 (VFF / SFF / raw / late). Reported per variant and sensor: median bytes in memory (float32
 features + int64 coordinates, the paper's "raw" sizes) and on the wire, encode and decode MB/s
 of feature bytes, transmission time at DSRC goodput, and AP@0.7 (rotated BEV, cooperative
@@ -22,11 +23,9 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
-import numpy as np
 import torch
 
 from fcooper.codec import (
-    BoxesPayload,
     Payload,
     PointsPayload,
     SpatialPayload,
@@ -35,11 +34,12 @@ from fcooper.codec import (
     decode,
     encode,
 )
-from fcooper.fusion import late_boxes, raw_points, sff, vff
-from fcooper.geometry import pose_to_matrix, relative_transform
-from fcooper.lab.datasets import DataSpec, scene_set
+from fcooper.cooperative import CooperativeDetector
+from fcooper.edge import FusionSettings, fuse_and_detect
+from fcooper.lab.datasets import DataSpec, default_data_root, scene_set
 from fcooper.lab.evaluate import EvalFrame, overall_ap
 from fcooper.lab.machine import (
+    StepLog,
     benchmark_options,
     machine_info,
     median_ms,
@@ -49,18 +49,19 @@ from fcooper.lab.machine import (
 from fcooper.lab.report import percent
 from fcooper.lab.samples import GroundTruth, Sample
 from fcooper.model import Detections, Detector
-from fcooper.model.weights import load_detector
-from fcooper.reducers import channel_range, foreground_mask, select_cells, select_voxels, top_k
+from fcooper.model.weights import SHIPPED_WEIGHTS, load_detector
+from fcooper.reducers import channel_range, top_k
+from fcooper.vehicle import extract
 
 # --- configuration -------------------------------------------------------------------------
-WEIGHTS = Path("fcooper/weights/lite.pt")
+WEIGHTS = SHIPPED_WEIGHTS
 SCENES = 4  # per scenario and sensor, test split (the scenes of Table 1)
 FRAMES = 2  # the first captures only, to keep the sweep short
 MIN_POINTS = 5
 TOL = 0.1
 # DSRC: 6 Mbit/s channel ~ 4.9 Mbit/s goodput (the paper's figure); 27 Mbit/s scaled alike.
 GOODPUT_MBIT = {"6 Mbit/s": 4.9, "27 Mbit/s": 22.0}
-DATA = Path("runs/data")
+DATA = default_data_root()
 CODEC_REPEATS = 5  # encode / decode timings: median of this many warm runs per frame
 OUT = Path(__file__).parent / "results" / "payload"
 # -------------------------------------------------------------------------------------------
@@ -131,6 +132,7 @@ def _memory_bytes(payload: Payload) -> int:
 @torch.no_grad()
 def main() -> None:
     args = benchmark_options(__doc__, OUT, weights=WEIGHTS, scenes=SCENES, frames=FRAMES, data=DATA)
+    log = StepLog("payload")
     loaded = load_detector(args.weights)
     det: Detector = loaded.detector
     grid = det.config.grid
@@ -143,13 +145,15 @@ def main() -> None:
             grid,
             MIN_POINTS,
             GroundTruth.COOPERATIVE,
+            progress=log.counter("simulate test scenes"),
         )
     )
     stats: dict[tuple[str, str], dict[str, list[float]]] = defaultdict(lambda: defaultdict(list))
     frames: dict[str, list[EvalFrame]] = defaultdict(list)
+    coop = CooperativeDetector(det, FusionSettings(tol=TOL), model_id=loaded.model_id)
     for n, sample in enumerate(samples):
-        _run_sample(det, loaded.model_id, sample, ranking, S, stats, frames)
-        print(f"{n + 1}/{len(samples)}", end="\r", flush=True)
+        _run_sample(coop, loaded.model_id, sample, ranking, S, stats, frames)
+        log("detect, encode and decode", n + 1, len(samples))
     rows = []
     for v in VARIANTS:
         for lidar in ("vlp16", "hdl64"):
@@ -179,7 +183,7 @@ def main() -> None:
 
 
 def _run_sample(
-    det: Detector,
+    coop: CooperativeDetector,
     model_id: str,
     sample: Sample,
     ranking: list[int] | None,
@@ -187,12 +191,8 @@ def _run_sample(
     stats: dict[tuple[str, str], dict[str, list[float]]],
     frames: dict[str, list[EvalFrame]],
 ) -> None:
-    grid = det.config.grid
+    det = coop.detector
     receiver = sample.receiver
-    T_world_r = pose_to_matrix(receiver.pose)
-    own_table = det.voxel_features(det.voxelize(torch.from_numpy(receiver.points)))
-    own_map = det.spatial_features([own_table])[0]
-    own_dets = det.detect(own_map[None])[0]
     truth = {"gt": (sample.gt_boxes, sample.ignore_boxes)}
 
     def record(name: str, dets: Detections) -> None:
@@ -206,60 +206,33 @@ def _run_sample(
             )
         )
 
-    record("single vehicle", own_dets)
-    peers = [
-        (f, det.voxel_features(det.voxelize(torch.from_numpy(f.points)))) for f in sample.neighbours
-    ]
-    peer_maps = [det.spatial_features([t])[0] for _, t in peers]
-    # One RPN pass per neighbour, shared by every foreground variant.
-    peer_masks = [foreground_mask(det, m) for m in peer_maps]
+    record("single vehicle", coop.detect(receiver, [], "none"))
+    own: dict[str, WireFrame] = {}  # the receiver's whole upload per kind (exact, f32)
     for v in VARIANTS:
         channels = _channels(v, S, ranking)
         received = []
-        for (frame, table), spatial, fg in zip(peers, peer_maps, peer_masks, strict=True):
-            mask = fg if v.foreground else None
-            payload: Payload
-            if v.kind == "voxel":
-                payload = VoxelPayload.from_features(
-                    table if mask is None else select_voxels(table, mask), grid
-                )
-            elif v.kind == "spatial":
-                m = spatial if mask is None else select_cells(spatial, mask)
-                payload = SpatialPayload.from_map(m, channels)
-            elif v.kind == "points":
-                payload = PointsPayload(frame.points)
-            else:
-                payload = BoxesPayload.from_detections(det.detect(spatial[None])[0])
+        for frame in sample.neighbours:
+            extraction = extract(
+                det, frame.points, v.kind, channels=channels, foreground=v.foreground
+            )
             wire_frame = WireFrame(
-                frame.vehicle_id, 0, frame.t, tuple(frame.pose), model_id, payload
+                frame.vehicle_id, 0, frame.t, tuple(frame.pose), model_id, extraction.payload
             )
             body = encode(wire_frame, compression="zstd", dtype=v.dtype)
-            decoded = decode(body, "zstd")
+            received.append(decode(body, "zstd"))
             st = stats[(v.name, sample.lidar)]
             st["wire"].append(len(body))
-            st["memory"].append(_memory_bytes(payload))
+            st["memory"].append(_memory_bytes(extraction.payload))
             # Warm medians per frame (the calls above were the warm-up): one cold call on a
             # shared 2-core box is mostly noise.
             enc = partial(encode, wire_frame, compression="zstd", dtype=v.dtype)
             dec = partial(decode, body, "zstd")
             st["encode_s"].append(median_ms(enc, CODEC_REPEATS, warmup=0) / 1e3)
             st["decode_s"].append(median_ms(dec, CODEC_REPEATS, warmup=0) / 1e3)
-            T = relative_transform(T_world_r, pose_to_matrix(np.asarray(decoded.pose)))
-            received.append((decoded.payload, T))
-        if v.kind == "voxel":
-            tables = [(p.to_features(), T) for p, T in received if isinstance(p, VoxelPayload)]
-            dets = det.detect(det.spatial_features([vff(own_table, tables, grid, TOL).table]))[0]
-        elif v.kind == "spatial":
-            index = None if channels is None else torch.tensor(channels)
-            maps = [(p.to_map(), T) for p, T in received if isinstance(p, SpatialPayload)]
-            dets = det.detect(sff(own_map, maps, grid, index)[None])[0]
-        elif v.kind == "points":
-            clouds = [(p.points, T) for p, T in received if isinstance(p, PointsPayload)]
-            dets = det([torch.from_numpy(raw_points(receiver.points, clouds))])[0]
-        else:
-            boxes = [(p.to_detections(), T) for p, T in received if isinstance(p, BoxesPayload)]
-            dets = late_boxes(own_dets, boxes, grid, det.config.nms_iou, det.config.vote_iou)
-        record(v.name, dets)
+        if v.kind not in own:
+            own[v.kind] = coop.upload(receiver, v.kind, whole=True)
+        result = fuse_and_detect(det, own[v.kind], received, coop.settings, model=model_id)
+        record(v.name, result.detections)
 
 
 def _write(

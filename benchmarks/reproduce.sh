@@ -7,11 +7,13 @@
 # The accuracy and payload benchmarks run as two streams side by side, one torch thread each
 # (two OpenMP threads per process on a 2-core box made steps 10-20x slower); the timing
 # benchmarks run last, alone, and set their own thread counts. Test scenes are simulated once
-# into runs/data and shared. Each step's log goes to runs/reproduce/<step>.log; the script
-# stops at the first failing step and names it.
+# into the scene cache and shared: $FCOOPER_DATA if set, else runs/data here (the commands'
+# own default is ~/.cache/fcooper/data). Each step's log goes to runs/reproduce/<step>.log
+# (progress lines included); the script stops at the first failing step and names it.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export OMP_NUM_THREADS=1 PYTHONPATH="${PYTHONPATH:-}:."
+export FCOOPER_DATA="${FCOOPER_DATA:-$PWD/runs/data}"
 PY=${PYTHON:-python}
 LOGS=runs/reproduce
 mkdir -p "$LOGS"
@@ -29,8 +31,7 @@ step() {  # step NAME COMMAND...: run one step, its output into $LOGS/NAME.log
 }
 
 # The test scenes both streams read, simulated once up front so they never race.
-step baseline "$PY" -m fcooper evaluate --weights fcooper/weights/lite.pt --split test --fusion none \
-    --out benchmarks/results/baseline
+step baseline "$PY" -m fcooper evaluate --split test --fusion none --out benchmarks/results/baseline
 
 accuracy() {
     step table1 "$PY" benchmarks/table1.py

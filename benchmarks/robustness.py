@@ -8,7 +8,8 @@ exactly the given distance (random direction) and yaw (random sign), the receive
 Skew: scenes are simulated at 20 Hz with moving traffic and each receiver capture is fused with its
 neighbours' captures 0 / 50 / 100 / 200 ms earlier, as a late upload would arrive at the edge.
 AP@0.7 (and AP@0.5 for the all-range summary) rotated BEV IoU, cooperative ground truth.
-Writes benchmarks/results/robustness.{md,json} and robustness.png.
+Writes benchmarks/results/robustness.{md,json} and robustness.png (``--out DIR``: into DIR instead),
+with one progress line per step on stderr.
 Run: ``python benchmarks/robustness.py``.
 """
 
@@ -25,16 +26,22 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
 from fcooper.cooperative import CooperativeDetector, FusionSettings
-from fcooper.lab.datasets import DataSpec, scene_set
+from fcooper.lab.datasets import DataSpec, default_data_root, scene_set
 from fcooper.lab.evaluate import eval_frames, overall_ap
-from fcooper.lab.machine import benchmark_options, machine_info, run_benchmark, write_results
+from fcooper.lab.machine import (
+    StepLog,
+    benchmark_options,
+    machine_info,
+    run_benchmark,
+    write_results,
+)
 from fcooper.lab.report import percent
 from fcooper.lab.samples import GroundTruth, Sample, make_samples
-from fcooper.model.weights import load_detector
+from fcooper.model.weights import SHIPPED_WEIGHTS, load_detector
 from fcooper.voxel import VoxelGrid
 
 # --- configuration -------------------------------------------------------------------------
-WEIGHTS = Path("fcooper/weights/lite.pt")
+WEIGHTS = SHIPPED_WEIGHTS  # the package's weights, wherever it is installed
 SCENES = 4  # per scenario and sensor, test split (the scenes of Table 1)
 FRAMES = 2  # the first captures only, to keep the sweep short
 MIN_POINTS = 5
@@ -55,7 +62,7 @@ WIDE_TOL = 0.25  # VFF boundary tolerance (m) tried against drift, beside the de
 WIDE_TOL_ROWS = ((0.0, 0.0), (0.1, 0.0), (0.0, 0.5), (0.1, 0.5))
 SKEW_HZ = 20.0
 SKEW_STEPS = (0, 1, 2, 4)  # x 50 ms
-DATA = Path("runs/data")
+DATA = default_data_root()  # $FCOOPER_DATA, else ~/.cache/fcooper/data
 OUT = Path(__file__).parent / "results" / "robustness"
 # -------------------------------------------------------------------------------------------
 
@@ -63,9 +70,31 @@ OUT = Path(__file__).parent / "results" / "robustness"
 APs = tuple[dict[str, float], dict[str, float]]  # AP@0.7, AP@0.5 keyed "<lidar>/<range>"
 
 
-def _ap(coop: CooperativeDetector, samples: list[Sample], mode: str) -> APs:
-    frames = eval_frames(coop, samples, mode)
+LOG = StepLog("robustness")
+
+
+def _ap(coop: CooperativeDetector, samples: list[Sample], mode: str, setting: str) -> APs:
+    frames = eval_frames(coop, samples, mode, progress=LOG.counter(f"{setting}: {mode}"))
     return overall_ap(frames), overall_ap(frames, threshold=0.5)
+
+
+def _scenes(spec: DataSpec, grid: VoxelGrid, setting: str) -> list[Sample]:
+    """The test samples of ``spec`` (simulating missing scenes first)."""
+    stage = f"{setting}: simulate test scenes"
+    base = scene_set(
+        "test", spec, grid, MIN_POINTS, GroundTruth.COOPERATIVE, progress=LOG.counter(stage)
+    )
+    return list(base)
+
+
+def _summary(setting: str, by_mode: dict[str, APs]) -> str:
+    """One progress line: the setting's AP@0.7 (all ranges) per mode and sensor."""
+    cells = [
+        f"{m} {li} {percent(ap[0].get(f'{li}/all', math.nan))}"
+        for m, ap in by_mode.items()
+        for li in ("vlp16", "hdl64")
+    ]
+    return f"{setting} done: AP@0.7 " + ", ".join(cells)
 
 
 def _crossover(results: dict[str, dict[str, APs]], single: APs, lidar: str) -> str:
@@ -97,10 +126,13 @@ def _offset_senders(samples: list[Sample], metres: float, degrees: float) -> lis
     return out
 
 
-def _skewed(spec: DataSpec, steps: int, grid: VoxelGrid) -> list[Sample]:
+def _skewed(spec: DataSpec, steps: int, grid: VoxelGrid, setting: str) -> list[Sample]:
     """Receiver captures after the first max(SKEW_STEPS), each with its neighbours' captures
     ``steps`` earlier (at SKEW_HZ)."""
-    base = scene_set("test", spec, grid, MIN_POINTS, GroundTruth.COOPERATIVE)
+    stage = f"{setting}: simulate test scenes"
+    base = scene_set(
+        "test", spec, grid, MIN_POINTS, GroundTruth.COOPERATIVE, progress=LOG.counter(stage)
+    )
     out = []
     for source in base.sources:
         for k in source.indices()[max(SKEW_STEPS) :]:
@@ -135,27 +167,27 @@ def main() -> None:
         spec = DataSpec(
             args.data, args.scenes, args.frames, pose_noise_m=metres, pose_noise_deg=degrees
         )
-        samples = list(scene_set("test", spec, grid, MIN_POINTS, GroundTruth.COOPERATIVE))
         key = f"drift {metres:g} m {degrees:g} deg"
-        results[key] = {m: _ap(coop, samples, m) for m in MODES}
+        samples = _scenes(spec, grid, key)
+        results[key] = {m: _ap(coop, samples, m, key) for m in MODES}
         if (metres, degrees) == (0.0, 0.0):
-            single = _ap(coop, samples, "none")  # the floor fusion must stay above
+            single = _ap(coop, samples, "none", key)  # the floor fusion must stay above
             exact = samples
         if (metres, degrees) in WIDE_TOL_ROWS:
-            wide[key] = _ap(wide_coop, samples, "vff")
-        print(metres, degrees, {m: ap[0] for m, ap in results[key].items()}, flush=True)
+            wide[key] = _ap(wide_coop, samples, "vff", f"{key}, wide tolerance")
+        LOG(_summary(key, results[key]))
     for metres, degrees in SENDER_OFFSET:
         moved = _offset_senders(exact, metres, degrees)
         key = f"sender offset {metres:g} m {degrees:g} deg"
-        results[key] = {m: _ap(coop, moved, m) for m in MODES}
-        print(key, {m: ap[0] for m, ap in results[key].items()}, flush=True)
+        results[key] = {m: _ap(coop, moved, m, key) for m in MODES}
+        LOG(_summary(key, results[key]))
     skew_spec = DataSpec(args.data, args.scenes, args.frames + max(SKEW_STEPS), rate_hz=SKEW_HZ)
     lenient = CooperativeDetector(loaded.detector, FusionSettings(max_skew=1.0))
     for steps in SKEW_STEPS:
-        samples = _skewed(skew_spec, steps, grid)
-        ms = 1000 * steps / SKEW_HZ
-        results[f"skew {ms:g} ms"] = {m: _ap(lenient, samples, m) for m in MODES}
-        print(ms, {m: ap[0] for m, ap in results[f"skew {ms:g} ms"].items()}, flush=True)
+        key = f"skew {1000 * steps / SKEW_HZ:g} ms"
+        samples = _skewed(skew_spec, steps, grid, key)
+        results[key] = {m: _ap(lenient, samples, m, key) for m in MODES}
+        LOG(_summary(key, results[key]))
 
     info = machine_info()
     cols = [

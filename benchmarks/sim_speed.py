@@ -3,7 +3,8 @@
 One core (the simulator is single-threaded Python + Embree). Median over the frames of a
 FRAMES-capture scene with VEHICLES vehicles; the world is built once per capture and scanned
 by every vehicle, so per-vehicle time = step time / vehicles. Writes
-benchmarks/results/sim_speed.{md,json}. Run: ``python benchmarks/sim_speed.py``.
+benchmarks/results/sim_speed.{md,json} (``--out DIR``: into DIR instead).
+Run: ``python benchmarks/sim_speed.py``.
 """
 
 from __future__ import annotations
@@ -12,7 +13,13 @@ import statistics
 import time
 from pathlib import Path
 
-from fcooper.lab.machine import benchmark_options, machine_info, run_benchmark, write_results
+from fcooper.lab.machine import (
+    StepLog,
+    benchmark_options,
+    machine_info,
+    run_benchmark,
+    write_results,
+)
 from fcooper.sim import LIDARS, SCENARIOS, SimConfig, simulate_frames
 
 # --- configuration -------------------------------------------------------------------------
@@ -25,6 +32,7 @@ OUT = Path(__file__).parent / "results" / "sim_speed"
 
 def main() -> None:
     args = benchmark_options(__doc__, OUT, frames=FRAMES, vehicles=VEHICLES)
+    log = StepLog("sim_speed")
     rows = []
     for lidar in LIDARS:
         for scenario in SCENARIOS:
@@ -52,6 +60,7 @@ def main() -> None:
                     "points_per_frame": statistics.median(points),
                 }
             )
+            log(f"{lidar} {scenario}: {per_vehicle:.3f} s per vehicle frame")
     info = machine_info()
     lines = [
         "# Simulator speed (median seconds per vehicle frame: world build + ray cast)",

@@ -3,7 +3,8 @@
 Runs ``none, vff, sff, raw, late`` with the shipped weights on the fixed test split, three
 scenarios x VLP-16 and HDL-64E, AP@0.7 rotated BEV IoU against the cooperative ground truth
 (DESIGN.md §10), near (< 20 m) and far; prints the paper's own numbers beside ours. Writes
-benchmarks/results/table1.{md,json} and table1_cdf.png. Run: ``python benchmarks/table1.py``.
+benchmarks/results/table1.{md,json} and table1_cdf.png (``--out DIR``: into DIR instead), with one
+progress line per step on stderr. Run: ``python benchmarks/table1.py``.
 """
 
 from __future__ import annotations
@@ -18,18 +19,20 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
+from fcooper.lab.datasets import default_data_root
 from fcooper.lab.evaluate import frame_ap
-from fcooper.lab.machine import benchmark_options, run_benchmark, write_results
+from fcooper.lab.machine import StepLog, benchmark_options, run_benchmark, write_results
 from fcooper.lab.report import percent, run_evaluation, visibility
+from fcooper.model.weights import SHIPPED_WEIGHTS
 
 # --- configuration -------------------------------------------------------------------------
-WEIGHTS = Path("fcooper/weights/lite.pt")
+WEIGHTS = SHIPPED_WEIGHTS  # the package's weights, wherever it is installed
 SPLIT = "test"
 SCENES = 4  # per scenario and sensor
 FRAMES = 5
 MODES = ("none", "vff", "sff", "raw", "late")
 TRUTH = "cooperative"
-DATA = Path("runs/data")
+DATA = default_data_root()  # $FCOOPER_DATA, else ~/.cache/fcooper/data
 OUT = Path(__file__).parent / "results" / "table1"
 # Paper Table 1 (AP %, near / far): baseline, VFF, SFF, Cooper (raw). Their scenes, not ours.
 PAPER = {
@@ -50,6 +53,7 @@ def main() -> None:
         scenes=args.scenes,
         frames=args.frames,
         data_root=args.data,
+        progress=StepLog("table1"),
         command=" ".join(["python", "benchmarks/table1.py", *sys.argv[1:]]),
     )
     index = {
@@ -111,6 +115,7 @@ def main() -> None:
     ax.grid(alpha=0.3)
     ax.legend()
     ax.set_title("Fig. 10 analogue: per-frame AP improvement")
+    args.out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(args.out.with_name(f"{args.out.name}_cdf.png"), bbox_inches="tight")
     lines += [
         "",

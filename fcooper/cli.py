@@ -2,12 +2,19 @@
 
 Errors: every :class:`~fcooper.errors.FCooperError` (and OS error: unreadable input, read-only
 output) becomes one readable line on stderr and exit code 1 (here, and only here); usage errors
-exit 2 (click's convention); Ctrl-C exits 130.
+exit 2 (click's convention); Ctrl-C exits 130. A :class:`~fcooper.errors.ConfigError` names the
+Python field at fault (``pose_noise_m must be ...``); :func:`option_message` turns that into the
+flag the user typed (``--pose-noise-m must be ...``).
+
+Default paths never depend on the current directory: ``--weights`` defaults to the weights
+shipped in the package (:data:`fcooper.model.weights.SHIPPED_WEIGHTS`) and ``--data-root`` to
+the scene cache of :func:`fcooper.lab.datasets.default_data_root`.
 """
 
 from __future__ import annotations
 
 import sys
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Annotated
 
@@ -15,14 +22,17 @@ import typer
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 from rich.table import Table
+from rich.text import Text
 
-from fcooper.errors import FCooperError
+from fcooper.errors import ConfigError, FCooperError
 
-__all__ = ["app", "main"]
+__all__ = ["app", "main", "option_message"]
 
 app = typer.Typer(
     name="fcooper",
-    help="F-Cooper: feature-level cooperative perception — simulate scenes and inspect them.",
+    help="F-Cooper: feature-level cooperative perception of connected vehicles' LiDAR. "
+    "Simulate multi-vehicle scenes and inspect them, train the detector, evaluate single-vehicle "
+    "and fused detection (none, vff, sff, raw, late) and rank the channels SFF sends.",
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
@@ -34,6 +44,24 @@ ThreadsOption = Annotated[
     int | None,
     typer.Option(help="torch CPU threads (default: all cores; 1 if another job holds a core)."),
 ]
+
+
+# Where the defaults of --weights and --data-root are, in the help (they resolve when a command
+# runs, so that --help needs neither torch nor the simulator).
+WEIGHTS_DEFAULT = "the weights shipped in the package, fcooper/weights/lite.pt"
+DATA_ROOT_DEFAULT = "$FCOOPER_DATA, else $XDG_CACHE_HOME/fcooper/data or ~/.cache/fcooper/data"
+
+
+def _weights(path: Path | None) -> Path:
+    from fcooper.model.weights import SHIPPED_WEIGHTS
+
+    return SHIPPED_WEIGHTS if path is None else path
+
+
+def _data_root(path: Path | None) -> Path:
+    from fcooper.lab.datasets import default_data_root
+
+    return default_data_root() if path is None else path
 
 
 def _set_threads(threads: int | None) -> None:
@@ -115,14 +143,23 @@ def inspect(
     """Summarise a frame directory and draw a bird's-eye view of one capture."""
     from fcooper.frames import open_frames
     from fcooper.lab.bev import plot_bev
-    from fcooper.lab.inspection import DEFAULT_MIN_POINTS, summarize
+    from fcooper.lab.inspection import DEFAULT_MIN_POINTS, summarize, visibility_text
 
     threshold = DEFAULT_MIN_POINTS if min_points is None else min_points
     source = open_frames(directory)
     summary = summarize(source, threshold)
 
     table = Table(title=f"{summary.name}  ({summary.lidar}, {summary.scenario or 'recorded'})")
-    for col in ("vehicle", "frames", "points/frame (median)", "min", "max", "objects seen"):
+    columns = (
+        "vehicle",
+        "frames",
+        "points/frame (median)",
+        "min",
+        "max",
+        "distinct objects seen",
+        "seen/frame (mean)",
+    )
+    for col in columns:
         table.add_column(col, justify="left" if col == "vehicle" else "right")
     for v in summary.vehicles:
         table.add_row(
@@ -132,18 +169,10 @@ def inspect(
             f"{v.points_min:,}",
             f"{v.points_max:,}",
             str(v.objects_seen),
+            f"{v.seen_per_frame:.1f}",
         )
     console.print(table)
-    if summary.labelled_frames:
-        n0, n1, n2 = summary.visible_by
-        total = max(summary.objects, 1)
-        console.print(
-            f"{summary.objects} labelled objects over {summary.labelled_frames} frames "
-            f"(seen = ≥{summary.min_points} hits): by no vehicle {n0} ({n0 / total:.0%}), "
-            f"by exactly one {n1} ({n1 / total:.0%}), by two or more {n2} ({n2 / total:.0%})"
-        )
-    else:
-        console.print("no labels in this directory")
+    console.print(visibility_text(summary))
 
     indices = source.indices()
     if not indices:
@@ -212,7 +241,7 @@ def train(
 ) -> None:
     """Train the detector on simulated scenes (simulated first, from the train seeds)."""
 
-    from fcooper.lab.train import TrainConfig
+    from fcooper.lab.train import TrainConfig, manifest_val_ap
     from fcooper.lab.train import train as run_training
 
     _set_threads(threads)
@@ -251,14 +280,22 @@ def train(
             progress.update(task, completed=step, total=total, description=text)
 
         result = run_training(config, progress=_on_step, resume=resume, data_progress=_on_data)
-    console.print(f"weights: {result.weights}  (sha256 {result.manifest['sha256'][:16]})")
+    ap = manifest_val_ap(result.manifest)
+    console.print(
+        f"weights: {result.weights}  (sha256 {result.manifest['sha256'][:16]}, "
+        f"val AP@0.7 at the last step {'-' if ap is None else f'{ap:.3f}'})"
+    )
 
 
 @app.command()
 def evaluate(
     weights: Annotated[
-        Path, typer.Option(help="Weights file (.pt with its .json manifest).")
-    ] = Path("fcooper/weights/lite.pt"),
+        Path | None,
+        typer.Option(
+            help=f"Weights file (.pt with its .json manifest); default: {WEIGHTS_DEFAULT}.",
+            show_default=False,
+        ),
+    ] = None,
     split: Annotated[str, typer.Option(help="val | test (fixed seeds, see README).")] = "test",
     fusion: Annotated[
         str, typer.Option(help="Comma-separated: none, vff, sff, raw, late.")
@@ -266,8 +303,12 @@ def evaluate(
     scenes: Annotated[int, typer.Option(help="Scenes per scenario and sensor.")] = 4,
     frames: Annotated[int, typer.Option(help="Captures per scene.")] = 5,
     data_root: Annotated[
-        Path, typer.Option(help="Where simulated evaluation scenes are cached.")
-    ] = Path("runs/data"),
+        Path | None,
+        typer.Option(
+            help=f"Where simulated evaluation scenes are cached; default: {DATA_ROOT_DEFAULT}.",
+            show_default=False,
+        ),
+    ] = None,
     out: Annotated[
         Path | None, typer.Option(help="Write OUT.md and OUT.json with every AP.")
     ] = None,
@@ -283,16 +324,16 @@ def evaluate(
     with _progress() as progress:
         task = progress.add_task(f"evaluate {split}", total=None)
 
-        def _advance(done: int, total: int) -> None:
-            progress.update(task, completed=done, total=total)
+        def _advance(stage: str, done: int, total: int) -> None:
+            progress.update(task, completed=done, total=total, description=f"{split}: {stage}")
 
         report = run_evaluation(
-            weights=weights,
+            weights=_weights(weights),
             split=split,
             fusions=tuple(m.strip() for m in fusion.split(",")),
             scenes=scenes,
             frames=frames,
-            data_root=data_root,
+            data_root=_data_root(data_root),
             min_points=min_points,
             progress=_advance,
             command=_command_line(),
@@ -306,13 +347,21 @@ def evaluate(
 @app.command("rank-channels")
 def rank_channels_command(
     weights: Annotated[
-        Path, typer.Option(help="Weights file; its manifest gets the ranking.")
-    ] = Path("fcooper/weights/lite.pt"),
+        Path | None,
+        typer.Option(
+            help=f"Weights file; its manifest gets the ranking; default: {WEIGHTS_DEFAULT}.",
+            show_default=False,
+        ),
+    ] = None,
     scenes: Annotated[int, typer.Option(help="Validation scenes per scenario and sensor.")] = 1,
     frames: Annotated[int, typer.Option(help="Captures per scene.")] = 4,
-    data_root: Annotated[Path, typer.Option(help="Where simulated scenes are cached.")] = Path(
-        "runs/data"
-    ),
+    data_root: Annotated[
+        Path | None,
+        typer.Option(
+            help=f"Where simulated scenes are cached; default: {DATA_ROOT_DEFAULT}.",
+            show_default=False,
+        ),
+    ] = None,
     threads: ThreadsOption = None,
 ) -> None:
     """Rank the spatial channels by their effect on the detection loss (val split)."""
@@ -323,10 +372,11 @@ def rank_channels_command(
     from fcooper.model.weights import load_detector, update_manifest
 
     _set_threads(threads)
+    weights = _weights(weights)
     loaded = load_detector(weights)
     samples = scene_set(
         "val",
-        DataSpec(data_root, scenes, frames),
+        DataSpec(_data_root(data_root), scenes, frames),
         loaded.detector.config.grid,
         DEFAULT_MIN_POINTS,
         GroundTruth.OWN,
@@ -364,13 +414,50 @@ def _progress() -> Progress:
     )
 
 
+# Library fields whose flag is not simply the field in flag form.
+_FIELD_ALIASES = {"fusion_modes": "fusion", "fusion modes": "fusion"}
+
+
+def _flags(argv: Sequence[str]) -> dict[str, str]:
+    """Field name -> flag (``pose_noise_m`` -> ``--pose-noise-m``) of the command in ``argv``
+    (all commands' when none is named)."""
+    group = typer.main.get_command(app)
+    commands = getattr(group, "commands", {})
+    name = next((a for a in argv if not a.startswith("-")), None)
+    chosen = [commands[name]] if name in commands else list(commands.values())
+    flags = {
+        p.name: max(p.opts, key=len)
+        for c in chosen
+        for p in c.params
+        if getattr(p, "param_type_name", "") == "option" and p.name
+    }
+    flags.update({alias: flags[f] for alias, f in _FIELD_ALIASES.items() if f in flags})
+    return flags
+
+
+def option_message(message: str, argv: Sequence[str]) -> str:
+    """``message`` with the field it starts with, as the library names it (``pose_noise_m must
+    be ...``), replaced by the command's flag (``--pose-noise-m must be ...``); unchanged when
+    it starts with no option of the command in ``argv`` (``sys.argv[1:]``)."""
+    for field, flag in sorted(_flags(argv).items(), key=lambda kv: -len(kv[0])):
+        if message.startswith(field) and message[len(field) : len(field) + 1] in ("", " ", ":"):
+            return flag + message[len(field) :]
+    return message
+
+
 def main() -> None:
     """Console entry: run the app, turning our errors into one line and exit code 1."""
     try:
         app()
     # OSError: unreadable input, read-only output, full disk — named in one line, no traceback.
     except (FCooperError, OSError) as exc:
-        err_console.print(f"[bold red]error:[/] {exc}", highlight=False, soft_wrap=True)
+        text = str(exc)
+        if isinstance(exc, ConfigError):
+            text = option_message(text, sys.argv[1:])
+        # Text, not markup: a message may hold brackets ("vehicles[3].extent must be > 0").
+        err_console.print(
+            Text.assemble(("error:", "bold red"), " ", text), highlight=False, soft_wrap=True
+        )
         sys.exit(1)
     except KeyboardInterrupt:
         err_console.print("interrupted")

@@ -27,22 +27,24 @@ def data(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return tmp_path_factory.mktemp("data")
 
 
-def _script(name: str, *args: str) -> subprocess.CompletedProcess[str]:
+def _script(name: str, *args: str, cwd: Path = ROOT) -> subprocess.CompletedProcess[str]:
     env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(ROOT)}
     return subprocess.run(
-        [sys.executable, f"benchmarks/{name}.py", *args],
+        [sys.executable, str(ROOT / "benchmarks" / f"{name}.py"), *args],
         capture_output=True,
         text=True,
         check=False,
-        cwd=ROOT,
+        cwd=cwd,
         env=env,
         timeout=600,
     )
 
 
 def _bench(name: str, out: Path, *args: str) -> dict[str, Any]:
-    result = _script(name, "--out", str(out / name), *args)
+    """Run a benchmark with ``--out out`` (a directory) and check what it wrote there."""
+    result = _script(name, "--out", str(out), *args)
     assert result.returncode == 0, result.stderr[-3000:]
+    assert result.stdout.startswith("# ")  # stdout: the markdown only; progress is on stderr
     md = (out / f"{name}.md").read_text()
     assert md.startswith("# ") and "|---" in md
     payload: dict[str, Any] = json.loads((out / f"{name}.json").read_text())
@@ -55,7 +57,50 @@ def test_bad_input_gets_one_line(tmp_path: Path) -> None:
     result = _script("channels", "--weights", str(missing), "--out", str(tmp_path / "c"))
     assert result.returncode == 1
     assert result.stderr.strip() == f"channels.py: error: {missing}: no such weights file"
-    assert not (tmp_path / "c.md").exists()
+    assert not (tmp_path / "c").exists()
+
+
+def test_options_from_any_directory(tmp_path: Path) -> None:
+    """--help from elsewhere: results default to benchmarks/results beside the script, weights
+    to the package's, scenes to the cache (none of them relative to the current directory)."""
+    from fcooper.lab.datasets import default_data_root
+    from fcooper.model.weights import SHIPPED_WEIGHTS
+
+    result = _script("table1", "--help", cwd=tmp_path)
+    assert result.returncode == 0, result.stderr[-3000:]
+    text = " ".join(result.stdout.split())  # argparse wraps long defaults
+    assert "--out DIR directory for the results: table1.md, table1.json" in text
+    assert f"(default: {ROOT / 'benchmarks' / 'results'})" in text
+    assert f"default: {SHIPPED_WEIGHTS}" in text and f"default: {default_data_root()}" in text
+    assert "runs/data" not in text
+
+
+def test_benchmark_options_out_is_a_directory(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from fcooper.lab.machine import benchmark_options
+
+    default = tmp_path / "results" / "table1"
+    monkeypatch.setattr(sys, "argv", ["table1.py", "--scenes", "2"])
+    args = benchmark_options(None, default, scenes=4)
+    assert args.out == default and args.scenes == 2
+    monkeypatch.setattr(sys, "argv", ["table1.py", "--out", str(tmp_path / "t1")])
+    assert benchmark_options(None, default, scenes=4).out == tmp_path / "t1" / "table1"
+
+
+def test_step_log_lines(capsys: pytest.CaptureFixture[str]) -> None:
+    from fcooper.lab.machine import StepLog
+
+    log = StepLog("bench", interval_s=3600.0)
+    log("load weights")
+    count = log.counter("detect vff")
+    for k in range(1, 5):
+        count(k, 4)
+    captured = capsys.readouterr()
+    lines = captured.err.splitlines()
+    assert captured.out == "" and len(lines) == 3  # first and last of the count only
+    assert lines[0].startswith("bench") and lines[0].endswith("load weights")
+    assert lines[1].endswith("detect vff 1/4") and lines[2].endswith("detect vff 4/4")
 
 
 def _is_ap(value: float) -> bool:
@@ -64,11 +109,12 @@ def _is_ap(value: float) -> bool:
 
 @pytest.mark.slow
 def test_table1(tmp_path: Path, data: Path) -> None:
-    out = _bench("table1", tmp_path, *TINY, "--data", str(data))
+    results = tmp_path / "t1"  # --out is a directory, made when missing
+    out = _bench("table1", results, *TINY, "--data", str(data))
     modes = {key.split("/")[0] for key in out["ap"]}
     assert modes == {"none", "vff", "sff", "raw", "late"}
     assert all(_is_ap(ap) for ap in out["ap"].values())
-    assert (tmp_path / "table1_cdf.png").stat().st_size > 0
+    assert (results / "table1_cdf.png").stat().st_size > 0
     assert "--scenes 1" in out["meta"]["command"]
 
 
@@ -105,7 +151,7 @@ def test_payload(tmp_path: Path, data: Path) -> None:
 @pytest.mark.slow
 def test_timing_benchmarks(tmp_path: Path) -> None:
     edge = _bench("edge_speed", tmp_path, "--repeats", "2")
-    assert all(row["vff_fuse_ms"] > 0 for row in edge["rows"])
+    assert all(row["total_ms"] > 0 for row in edge["rows"])  # decode + fuse_and_detect
     det = _bench("detector_speed", tmp_path, "--presets", "lite", "--repeats", "2")
     assert {row["preset"] for row in det["rows"]} == {"lite"}
     sim = _bench("sim_speed", tmp_path, "--frames", "2", "--vehicles", "2")

@@ -9,11 +9,17 @@ simulates missing scenes into
 (written under a temporary name and renamed when complete, so an interrupted run never leaves
 a half scene behind) and indexes every (capture, receiver) pair. Samples are read from disk on
 demand.
+
+Where the cache lives when no option names it: :func:`default_data_root` — ``$FCOOPER_DATA``
+if set, else ``$XDG_CACHE_HOME/fcooper/data``, else ``~/.cache/fcooper/data``; never a path
+relative to the current directory, so the commands and benchmark scripts run from anywhere and
+share one cache.
 """
 
 from __future__ import annotations
 
 import logging
+import os
 import shutil
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -25,9 +31,25 @@ from fcooper.lab.samples import GroundTruth, Sample, make_samples
 from fcooper.sim import LIDARS, SCENARIOS, SimConfig, simulate, split_seeds
 from fcooper.voxel import VoxelGrid
 
-__all__ = ["DataSpec", "SceneSet", "scene_set"]
+__all__ = ["DATA_ENV", "DataSpec", "SceneSet", "default_data_root", "scene_set"]
 
 log = logging.getLogger(__name__)
+
+#: Environment variable naming the simulated-scene cache (see :func:`default_data_root`).
+DATA_ENV = "FCOOPER_DATA"
+
+
+def default_data_root() -> Path:
+    """The simulated-scene cache used when no ``--data-root`` / ``--data`` is given:
+    ``$FCOOPER_DATA`` if set (and not empty), else ``$XDG_CACHE_HOME/fcooper/data``, else
+    ``~/.cache/fcooper/data``. Resolved when called, never relative to the current directory
+    (a relative ``$FCOOPER_DATA`` is made absolute against it once, here)."""
+    explicit = os.environ.get(DATA_ENV)
+    if explicit:
+        return Path(explicit).expanduser().absolute()
+    cache = os.environ.get("XDG_CACHE_HOME")
+    base = Path(cache) if cache and Path(cache).is_absolute() else Path.home() / ".cache"
+    return base / "fcooper" / "data"
 
 
 @dataclass(frozen=True)
@@ -60,9 +82,10 @@ class DataSpec:
         seeds = split_seeds(split)
         pairs = [(s, li) for s in SCENARIOS for li in LIDARS]
         if self.scenes * len(pairs) > len(seeds):
+            most = len(seeds) // len(pairs)
             raise ConfigError(
-                f"{split} split holds {len(seeds) // len(pairs)} scenes per scenario and sensor, "
-                f"asked for {self.scenes}"
+                f"scenes must be at most {most} (the {split} split holds {most} scenes per "
+                f"scenario and sensor), got {self.scenes}"
             )
         out = []
         for scenario, lidar in ((s, li) for s in self.scenarios for li in self.lidars):

@@ -17,7 +17,14 @@ import torch
 
 from fcooper.errors import FCooperError
 
-__all__ = ["benchmark_options", "machine_info", "median_ms", "run_benchmark", "write_results"]
+__all__ = [
+    "StepLog",
+    "benchmark_options",
+    "machine_info",
+    "median_ms",
+    "run_benchmark",
+    "write_results",
+]
 
 
 def _cpu_model() -> str:
@@ -72,25 +79,69 @@ def write_results(out: Path, payload: dict[str, Any], markdown: list[str]) -> li
 
 
 def benchmark_options(doc: str | None, out: Path, **knobs: int | float | str | Path) -> Any:
-    """Parse a benchmark script's command line: ``--out`` (results path without suffix) and one
-    ``--<knob>`` per keyword, typed and defaulted by its value. The defaults are the full-size
-    run that writes benchmarks/results/; the smoke tests run the same script tiny. Returns an
-    ``argparse.Namespace`` (attributes named after the knobs, and ``out``)."""
+    """Parse a benchmark script's command line: ``--out`` (the results *directory*) and one
+    ``--<knob>`` per keyword, typed and defaulted by its value.
+
+    ``out`` is the script's results path without suffix, e.g. ``benchmarks/results/table1``
+    (found from the script's ``__file__``, not the current directory): its parent is the
+    default directory and its name the results' name. The defaults are the full-size run that
+    writes benchmarks/results/; the smoke tests run the same script tiny. Returns an
+    ``argparse.Namespace`` (attributes named after the knobs, and ``out``: the chosen directory
+    joined with the results' name, so ``--out /tmp/t1`` writes ``/tmp/t1/table1.md``)."""
+    name = out.name
     parser = argparse.ArgumentParser(
         description=doc, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument(
-        "--out", type=Path, default=out, help="results path without suffix (default: %(default)s)"
+        "--out",
+        type=Path,
+        default=out.parent.absolute(),
+        metavar="DIR",
+        help=f"directory for the results: {name}.md, {name}.json and any plots, created if "
+        "missing (default: %(default)s)",
     )
-    for name, default in knobs.items():
+    for key, default in knobs.items():
         parser.add_argument(
-            f"--{name.replace('_', '-')}",
+            f"--{key.replace('_', '-')}",
             type=type(default),
             default=default,
             metavar=type(default).__name__.upper().replace("POSIX", ""),
             help="default: %(default)s",
         )
-    return parser.parse_args()
+    args = parser.parse_args()
+    args.out = args.out / name
+    return args
+
+
+class StepLog:
+    """Progress of a long benchmark as plain lines on stderr (stdout keeps the markdown), e.g.
+    ``table1   12 s  detect vff 40/120``; readable in a log file as on a terminal.
+
+    ``log(stage)`` prints one line; ``log(stage, done, total)`` prints a count, at most every
+    ``interval_s`` seconds per stage but always its first and last. :meth:`counter` gives a
+    ``(done, total)`` callback for one stage, the shape the library's ``progress`` takes.
+    """
+
+    def __init__(self, name: str, interval_s: float = 5.0) -> None:
+        self.name = name
+        self.interval_s = interval_s
+        self.start = time.perf_counter()
+        self._last: dict[str, float] = {}
+
+    def __call__(self, stage: str, done: int | None = None, total: int | None = None) -> None:
+        now = time.perf_counter()
+        if done is not None:
+            last = self._last.get(stage)
+            final = total is not None and done >= total
+            if last is not None and not final and now - last < self.interval_s:
+                return
+            self._last[stage] = now
+            stage = f"{stage} {done}/{total}" if total is not None else f"{stage} {done}"
+        print(f"{self.name} {now - self.start:6.0f} s  {stage}", file=sys.stderr, flush=True)
+
+    def counter(self, stage: str) -> Callable[[int, int], None]:
+        """A ``progress(done, total)`` callback reporting ``stage``."""
+        return lambda done, total: self(stage, done, total)
 
 
 def run_benchmark(main: Callable[[], None]) -> None:

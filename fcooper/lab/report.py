@@ -6,6 +6,7 @@ import json
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -24,9 +25,14 @@ from fcooper.lab.machine import machine_info
 from fcooper.lab.samples import GroundTruth
 from fcooper.model.weights import load_detector
 
-__all__ = ["EvalReport", "percent", "run_evaluation", "visibility"]
+__all__ = ["EvalProgress", "EvalReport", "percent", "run_evaluation", "visibility"]
 
 TRUTHS = (GroundTruth.OWN.value, GroundTruth.COOPERATIVE.value)
+
+#: ``progress(stage, done, total)``: the stage is ``"simulate <split> scenes"`` (scenes ready of
+#: the split's) and then ``"detect <mode> (i/n)"`` for the i-th of n fusion modes (receiver
+#: samples detected of the split's).
+EvalProgress = Callable[[str, int, int], None]
 
 
 @dataclass(frozen=True)
@@ -157,10 +163,12 @@ def run_evaluation(
     frames: int,
     data_root: Path,
     min_points: int | None = None,
-    progress: Callable[[int, int], None] | None = None,
+    progress: EvalProgress | None = None,
     command: str = "",
 ) -> EvalReport:
-    """Load weights, simulate the split if needed, detect every receiver sample, compute APs."""
+    """Load weights, simulate the split if needed, detect every receiver sample, compute APs.
+
+    ``progress`` (see :data:`EvalProgress`) hears of every scene and every sample."""
     for mode in fusions:
         if mode not in FUSION_MODES:
             raise ConfigError(
@@ -172,12 +180,14 @@ def run_evaluation(
     grid = loaded.detector.config.grid
     threshold = DEFAULT_MIN_POINTS if min_points is None else min_points
     spec = DataSpec(data_root, scenes, frames)
-    own = scene_set(split, spec, grid, threshold, GroundTruth.OWN)
+    on_scene = None if progress is None else partial(progress, f"simulate {split} scenes")
+    own = scene_set(split, spec, grid, threshold, GroundTruth.OWN, progress=on_scene)
     coop = scene_set(split, spec, grid, threshold, GroundTruth.COOPERATIVE)
     model = CooperativeDetector(loaded.detector)
     rows: dict[str, list[APRow]] = {}
     frames_by_mode: dict[str, list[EvalFrame]] = {}
-    for mode in fusions:
+    for m, mode in enumerate(fusions):
+        stage = f"detect {mode} ({m + 1}/{len(fusions)})"
         eval_frames = []
         for k in range(len(own)):
             a, b = own[k], coop[k]
@@ -195,7 +205,7 @@ def run_evaluation(
                 )
             )
             if progress is not None:
-                progress(k + 1, len(own))
+                progress(stage, k + 1, len(own))
         rows[mode] = compute_ap_table(eval_frames, TRUTHS)
         frames_by_mode[mode] = eval_frames
     meta = {

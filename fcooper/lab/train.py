@@ -9,6 +9,15 @@ loop.
 Outputs in ``OUT``: ``checkpoint.pt`` (model + optimiser + step, for ``--resume``), ``log.jsonl``
 and ``log.csv`` (loss terms, learning rate, validation AP), and the final weights ``PRESET.pt``
 with its manifest (:mod:`fcooper.model.weights`).
+
+The weights written are those after the last step, and the manifest's metric is theirs: the
+validation AP at the last step, under :data:`VAL_AP_KEY` (``last_val_ap_bev_0.7_own``). Older
+manifests recorded the same number as ``val_ap_bev_0.7_own``; :func:`manifest_val_ap` reads
+either.
+
+A run is: :func:`_setup` (model, data, optimiser, resume), then per step
+:func:`_optimisation_step`, :func:`_validate` every ``val_every`` steps and at the end,
+:func:`_checkpoint` every ``checkpoint_every`` steps and at the end, and :func:`_save_final`.
 """
 
 from __future__ import annotations
@@ -27,7 +36,7 @@ import torch
 
 from fcooper.errors import ConfigError
 from fcooper.geometry import bev_iou
-from fcooper.lab.datasets import DataSpec, scene_set
+from fcooper.lab.datasets import DataSpec, SceneSet, scene_set
 from fcooper.lab.evaluate import quick_ap
 from fcooper.lab.fused_inputs import make_train_input
 from fcooper.lab.samples import GroundTruth
@@ -35,7 +44,15 @@ from fcooper.model import Detector, assign_targets, detection_loss, get_preset
 from fcooper.model.refine import refinement_loss
 from fcooper.model.weights import init_from, save_weights
 
-__all__ = ["TRAIN_MODES", "TrainConfig", "TrainResult", "train"]
+__all__ = [
+    "OLD_VAL_AP_KEY",
+    "TRAIN_MODES",
+    "VAL_AP_KEY",
+    "TrainConfig",
+    "TrainResult",
+    "manifest_val_ap",
+    "train",
+]
 
 # Modes that change the features the RPN sees; late fusion reuses the single-vehicle model.
 TRAIN_MODES = ("none", "vff", "sff", "raw")
@@ -43,6 +60,20 @@ TRAIN_MODES = ("none", "vff", "sff", "raw")
 log = logging.getLogger(__name__)
 
 Progress = Callable[[int, int, dict[str, float]], None]
+
+#: The manifest's metric (under ``metrics``): validation AP@0.7 (BEV, own ground truth) of the
+#: weights written, i.e. at the last step.
+VAL_AP_KEY = "last_val_ap_bev_0.7_own"
+#: Its name in manifests written before :data:`VAL_AP_KEY` (the same quantity).
+OLD_VAL_AP_KEY = "val_ap_bev_0.7_own"
+
+
+def manifest_val_ap(manifest: dict[str, Any]) -> float | None:
+    """The validation AP a weights manifest records for its weights (:data:`VAL_AP_KEY`, or
+    :data:`OLD_VAL_AP_KEY` in older manifests); ``None`` when it records none."""
+    metrics = manifest.get("metrics") or {}
+    value = metrics.get(VAL_AP_KEY, metrics.get(OLD_VAL_AP_KEY))
+    return None if value is None else float(value)
 
 
 @dataclass(frozen=True)
@@ -81,11 +112,17 @@ class TrainConfig:
             if getattr(self, name) < 1:
                 raise ConfigError(f"{name} must be >= 1, got {getattr(self, name)}")
         get_preset(self.preset)  # raises ConfigError for an unknown preset
-        unknown = set(self.fusion_modes) - set(TRAIN_MODES)
+        unknown = sorted(set(self.fusion_modes) - set(TRAIN_MODES))
         if not self.fusion_modes or unknown:
-            raise ConfigError(f"fusion modes must be among {', '.join(TRAIN_MODES)}, got {unknown}")
-        if self.pose_noise_m < 0 or self.pose_noise_deg < 0:
-            raise ConfigError("pose noise sigmas must be >= 0")
+            raise ConfigError(
+                f"fusion modes must be among {', '.join(TRAIN_MODES)}, got "
+                f"{', '.join(unknown) or 'none'}"
+            )
+        for name in ("pose_noise_m", "pose_noise_deg"):
+            if not getattr(self, name) >= 0:  # NaN fails too
+                raise ConfigError(
+                    f"{name} must be >= 0 (a pose noise sigma), got {getattr(self, name)}"
+                )
 
 
 @dataclass(frozen=True)
@@ -163,52 +200,98 @@ def _batches(n: int, batch: int, seed: int, epoch: int) -> list[list[int]]:
     return [order[i : i + batch].tolist() for i in range(0, n - batch + 1, batch)]
 
 
-def train(
-    config: TrainConfig,
-    progress: Progress | None = None,
-    resume: bool = False,
-    data_progress: Callable[[int, int], None] | None = None,
-) -> TrainResult:
-    """Run (or resume) training; returns the final weights and manifest."""
-    out = config.out
-    out.mkdir(parents=True, exist_ok=True)
-    torch.manual_seed(config.seed)
-    detector = Detector(get_preset(config.preset))
-    init_record: dict[str, Any] | None = None
-    if config.init_weights is not None:
-        start_from = init_from(detector, config.init_weights)
-        if start_from.fresh:
-            log.info("not in %s, trained from scratch: %s", config.init_weights, start_from.fresh)
-        init_record = {
-            "file": str(config.init_weights),
-            "sha256": start_from.sha256,
-            "fresh_tensors": start_from.fresh,
-            "grown_tensors": start_from.grown,
-            "rescaled_tensors": start_from.rescaled,
-            # The recipe of the weights this run starts from (and of theirs, nested), so the
-            # chain is reproducible.
-            **{
-                k: start_from.manifest[k]
-                for k in ("command", "train_seeds", "metrics", "train_seconds", "init_weights")
-                if k in start_from.manifest
-            },
-        }
+@dataclass
+class _Run:
+    """One training run between its steps: model, data, optimiser, where it is."""
+
+    config: TrainConfig
+    detector: Detector
+    train_set: SceneSet
+    val_set: SceneSet
+    opt: torch.optim.Optimizer
+    sched: torch.optim.lr_scheduler.LRScheduler
+    logger: _Logger
+    init_record: dict[str, Any] | None
+    step: int = 0
+    start: float = field(default_factory=time.perf_counter)
+    val_ap: float = float("nan")  # of the latest validation
+    val_step: int = -1  # step of the latest validation
+
+    @property
+    def ckpt(self) -> Path:
+        return self.config.out / "checkpoint.pt"
+
+
+def _start_from(config: TrainConfig, detector: Detector) -> dict[str, Any] | None:
+    """Load ``config.init_weights`` into ``detector`` (fine-tuning); the manifest's record."""
+    if config.init_weights is None:
+        return None
+    start_from = init_from(detector, config.init_weights)
+    if start_from.fresh:
+        log.info("not in %s, trained from scratch: %s", config.init_weights, start_from.fresh)
+    return {
+        "file": str(config.init_weights),
+        "sha256": start_from.sha256,
+        "fresh_tensors": start_from.fresh,
+        "grown_tensors": start_from.grown,
+        # The recipe of the weights this run starts from (and of theirs, nested), so the chain
+        # is reproducible.
+        **{
+            k: start_from.manifest[k]
+            for k in ("command", "train_seeds", "metrics", "train_seconds", "init_weights")
+            if k in start_from.manifest
+        },
+    }
+
+
+def _datasets(
+    config: TrainConfig, detector: Detector, data_progress: Callable[[int, int], None] | None
+) -> tuple[SceneSet, SceneSet]:
+    """The train and val samples, simulating missing scenes into the data root first."""
     grid = detector.config.grid
     spec = DataSpec(
-        config.data_root or out / "data",
+        config.data_root or config.out / "data",
         config.scenes,
         config.frames,
         config.vehicles,
         config.scenarios,
         config.lidars,
     )
-    val_spec = replace(spec, scenes=config.val_scenes)
     train_set = scene_set(
         "train", spec, grid, config.min_points, GroundTruth.OWN, config.data, data_progress
     )
+    val_spec = replace(spec, scenes=config.val_scenes)
     val_set = scene_set("val", val_spec, grid, config.min_points, GroundTruth.OWN)
     log.info("train samples %d, val samples %d", len(train_set), len(val_set))
+    return train_set, val_set
 
+
+def _resume(run: _Run) -> None:
+    """Continue ``run`` from its checkpoint: model, optimiser, schedule and step."""
+    config = run.config
+    state = torch.load(run.ckpt, map_location="cpu", weights_only=True)
+    if state.get("preset") != config.preset or state.get("steps") != config.steps:
+        raise ConfigError(
+            f"{run.ckpt}: made for preset {state.get('preset')!r} with --steps "
+            f"{state.get('steps')}; resume with the same preset and steps"
+        )
+    run.detector.load_state_dict(state["model"])
+    run.opt.load_state_dict(state["optimizer"])
+    run.sched.load_state_dict(state["scheduler"])
+    run.step = int(state["step"])
+    log.info("resumed from %s at step %d", run.ckpt, run.step)
+
+
+def _setup(
+    config: TrainConfig, resume: bool, data_progress: Callable[[int, int], None] | None
+) -> _Run:
+    """Model (seeded, maybe from init weights), data, optimiser and one-cycle schedule; the
+    checkpoint's state on ``resume``."""
+    config.out.mkdir(parents=True, exist_ok=True)
+    torch.manual_seed(config.seed)
+    detector = Detector(get_preset(config.preset))
+    init_record = _start_from(config, detector)
+    train_set, val_set = _datasets(config, detector, data_progress)
     opt = torch.optim.AdamW(detector.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     # 10 % warm-up, but at least two steps: OneCycleLR divides by the warm-up length.
     sched = torch.optim.lr_scheduler.OneCycleLR(
@@ -217,83 +300,69 @@ def train(
         total_steps=config.steps,
         pct_start=min(0.5, max(0.1, 2.0 / config.steps)),
     )
-    step = 0
-    ckpt = out / "checkpoint.pt"
-    if resume and ckpt.exists():
-        state = torch.load(ckpt, map_location="cpu", weights_only=True)
-        if state.get("preset") != config.preset or state.get("steps") != config.steps:
-            raise ConfigError(
-                f"{ckpt}: made for preset {state.get('preset')!r} with --steps "
-                f"{state.get('steps')}; resume with the same preset and steps"
-            )
-        detector.load_state_dict(state["model"])
-        opt.load_state_dict(state["optimizer"])
-        sched.load_state_dict(state["scheduler"])
-        step = int(state["step"])
-        log.info("resumed from %s at step %d", ckpt, step)
-    logger = _Logger(out)
-    pose_noise = (config.pose_noise_m, config.pose_noise_deg)
-    start = time.perf_counter()
-    per_epoch = max(len(train_set) // config.batch_size, 1)
-    best_ap = float("nan")
-    while step < config.steps:
-        epoch = step // per_epoch
-        batches = _batches(len(train_set), config.batch_size, config.seed, epoch)
-        for batch in batches[step % per_epoch :]:
-            detector.train()
-            rng = np.random.default_rng([config.seed, step])
-            gen = torch.Generator().manual_seed(config.seed * 1_000_003 + step)
-            maps, targets = [], []
-            for i in batch:
-                mode = config.fusion_modes[int(rng.integers(len(config.fusion_modes)))]
-                item = make_train_input(
-                    detector, train_set[i], mode, rng, gen, config.min_points, pose_noise
-                )
-                maps.append(item.spatial)
-                targets.append(_targets(detector, item.gt, item.ignore))
-            scores, deltas, refine_maps = detector.rpn_maps(torch.stack(maps))
-            loss = detection_loss(scores, deltas, targets, detector.config)
-            total, refine = loss.total, torch.zeros(())
-            if detector.refiner is not None:
-                refine = refinement_loss(
-                    detector.refiner,
-                    refine_maps,
-                    deltas,
-                    targets,
-                    detector.anchors,
-                    detector.config,
-                    gen,
-                )
-                total = total + detector.config.refine_weight * refine
-            opt.zero_grad(set_to_none=True)
-            total.backward()
-            torch.nn.utils.clip_grad_norm_(detector.parameters(), 10.0)
-            opt.step()
-            sched.step()
-            step += 1
-            row: dict[str, float] = {
-                "step": step,
-                "epoch": epoch,
-                "loss": total.item(),
-                "negatives": loss.negatives.item(),
-                "positives": loss.positives.item(),
-                "regression": loss.regression.item(),
-                "refine": refine.item(),
-                "lr": float(sched.get_last_lr()[0]),
-                "seconds": time.perf_counter() - start,
-            }
-            if step % config.val_every == 0 or step == config.steps:
-                row["val_ap"] = best_ap = quick_ap(detector, val_set)
-            if step % 10 == 0 or "val_ap" in row:
-                logger.write(row)
-            if step % config.checkpoint_every == 0 or step == config.steps:
-                _checkpoint(ckpt, detector, opt, sched, step, config.steps)
-            if progress is not None:
-                progress(step, config.steps, row)
-            if step >= config.steps:
-                break
+    run = _Run(config, detector, train_set, val_set, opt, sched, _Logger(config.out), init_record)
+    if resume and run.ckpt.exists():
+        _resume(run)
+    run.start = time.perf_counter()
+    return run
 
-    weights = config.weights_out or out / f"{config.preset}.pt"
+
+def _optimisation_step(run: _Run, batch: list[int], epoch: int) -> dict[str, float]:
+    """One AdamW step on the samples ``batch`` (seeded by the step: the fusion mode, pose noise
+    and augmentation of each sample); returns the step's log row."""
+    config, detector = run.config, run.detector
+    detector.train()
+    rng = np.random.default_rng([config.seed, run.step])
+    gen = torch.Generator().manual_seed(config.seed * 1_000_003 + run.step)
+    pose_noise = (config.pose_noise_m, config.pose_noise_deg)
+    maps, targets = [], []
+    for i in batch:
+        mode = config.fusion_modes[int(rng.integers(len(config.fusion_modes)))]
+        item = make_train_input(
+            detector, run.train_set[i], mode, rng, gen, config.min_points, pose_noise
+        )
+        maps.append(item.spatial)
+        targets.append(_targets(detector, item.gt, item.ignore))
+    scores, deltas, refine_maps = detector.rpn_maps(torch.stack(maps))
+    loss = detection_loss(scores, deltas, targets, detector.config)
+    total, refine = loss.total, torch.zeros(())
+    if detector.refiner is not None:
+        refine = refinement_loss(
+            detector.refiner, refine_maps, deltas, targets, detector.anchors, detector.config, gen
+        )
+        total = total + detector.config.refine_weight * refine
+    run.opt.zero_grad(set_to_none=True)
+    total.backward()
+    torch.nn.utils.clip_grad_norm_(detector.parameters(), 10.0)
+    run.opt.step()
+    run.sched.step()
+    run.step += 1
+    return {
+        "step": run.step,
+        "epoch": epoch,
+        "loss": total.item(),
+        "negatives": loss.negatives.item(),
+        "positives": loss.positives.item(),
+        "regression": loss.regression.item(),
+        "refine": refine.item(),
+        "lr": float(run.sched.get_last_lr()[0]),
+        "seconds": time.perf_counter() - run.start,
+    }
+
+
+def _validate(run: _Run) -> float:
+    """Validation AP@0.7 (BEV, own truth) of the model as it is now; remembered in ``run``."""
+    run.val_ap, run.val_step = quick_ap(run.detector, run.val_set), run.step
+    return run.val_ap
+
+
+def _save_final(run: _Run) -> TrainResult:
+    """Write the weights as they are after the last step, and a manifest whose metric is theirs
+    (validating first if this process never reached the last step's validation)."""
+    config = run.config
+    if run.val_step != run.step:  # e.g. resumed from the final checkpoint
+        _validate(run)
+    weights = config.weights_out or config.out / f"{config.preset}.pt"
     manifest = {
         "command": config.command,
         "train": {
@@ -301,12 +370,40 @@ def train(
             for k, v in asdict(config).items()
             if k not in ("out", "weights_out", "data", "command", "init_weights", "data_root")
         },
-        "train_seeds": train_set.describe(),
-        "val_seeds": val_set.describe(),
-        "metrics": {"val_ap_bev_0.7_own": best_ap},
-        "init_weights": init_record,
-        "train_seconds": round(time.perf_counter() - start, 1),
+        "train_seeds": run.train_set.describe(),
+        "val_seeds": run.val_set.describe(),
+        "metrics": {VAL_AP_KEY: run.val_ap},
+        "init_weights": run.init_record,
+        "train_seconds": round(time.perf_counter() - run.start, 1),
         "torch": torch.__version__,
     }
-    written = save_weights(detector.eval(), weights, manifest)
+    written = save_weights(run.detector.eval(), weights, manifest)
     return TrainResult(weights, written)
+
+
+def train(
+    config: TrainConfig,
+    progress: Progress | None = None,
+    resume: bool = False,
+    data_progress: Callable[[int, int], None] | None = None,
+) -> TrainResult:
+    """Run (or resume) training; returns the final weights and manifest."""
+    run = _setup(config, resume, data_progress)
+    per_epoch = max(len(run.train_set) // config.batch_size, 1)
+    while run.step < config.steps:
+        epoch = run.step // per_epoch
+        batches = _batches(len(run.train_set), config.batch_size, config.seed, epoch)
+        for batch in batches[run.step % per_epoch :]:
+            row = _optimisation_step(run, batch, epoch)
+            last = run.step == config.steps
+            if run.step % config.val_every == 0 or last:
+                row["val_ap"] = _validate(run)
+            if run.step % 10 == 0 or "val_ap" in row:
+                run.logger.write(row)
+            if run.step % config.checkpoint_every == 0 or last:
+                _checkpoint(run.ckpt, run.detector, run.opt, run.sched, run.step, config.steps)
+            if progress is not None:
+                progress(run.step, config.steps, row)
+            if last:
+                break
+    return _save_final(run)

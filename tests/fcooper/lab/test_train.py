@@ -11,8 +11,23 @@ import pytest
 
 from fcooper.errors import ConfigError
 from fcooper.lab.report import run_evaluation
-from fcooper.lab.train import TrainConfig, train
-from fcooper.model.weights import load_detector
+from fcooper.lab.train import (
+    OLD_VAL_AP_KEY,
+    VAL_AP_KEY,
+    TrainConfig,
+    manifest_val_ap,
+    train,
+)
+from fcooper.model.weights import SHIPPED_WEIGHTS, load_detector
+
+
+def test_manifest_metric_reads_new_and_old_manifests() -> None:
+    assert manifest_val_ap({"metrics": {VAL_AP_KEY: 0.25}}) == 0.25
+    assert manifest_val_ap({"metrics": {OLD_VAL_AP_KEY: 0.5}}) == 0.5
+    assert manifest_val_ap({"metrics": {}}) is None and manifest_val_ap({}) is None
+    shipped = json.loads(SHIPPED_WEIGHTS.with_suffix(".json").read_text())
+    ap = manifest_val_ap(shipped)
+    assert ap is not None and 0.0 <= ap <= 1.0
 
 
 @pytest.mark.slow
@@ -39,6 +54,12 @@ def test_train_resume_and_evaluate(tmp_path: Path) -> None:
     assert all(r["refine"] >= 0 for r in rows)  # tiny has a box refiner; its term is logged
     assert result.manifest["command"] == "pytest" and result.manifest["preset"] == "tiny"
     assert load_detector(result.weights).sha256 == result.manifest["sha256"]
+    # The metric is that of the weights written: the validation at the last step.
+    assert result.manifest["metrics"] == {VAL_AP_KEY: rows[-1]["val_ap"]}
+    assert manifest_val_ap(result.manifest) == rows[-1]["val_ap"]
+    # The same seeds give the same weights.
+    again = train(replace(config, out=tmp_path / "again", data_root=config.out / "data"))
+    assert again.manifest["sha256"] == result.manifest["sha256"]
 
     # An interrupted run (Ctrl-C after step 3) resumes from its last checkpoint (step 2).
     longer = replace(config, out=tmp_path / "run2", steps=6)
@@ -52,6 +73,12 @@ def test_train_resume_and_evaluate(tmp_path: Path) -> None:
     seen.clear()
     train(longer, progress=lambda step, total, row: seen.append(step), resume=True)
     assert seen == [3, 4, 5, 6]
+    finished = load_detector(longer.out / "tiny.pt").sha256
+    # Resuming a finished run takes no step and writes the same weights, with their metric.
+    seen.clear()
+    done = train(longer, progress=lambda step, total, row: seen.append(step), resume=True)
+    assert seen == [] and done.manifest["sha256"] == finished
+    assert manifest_val_ap(done.manifest) is not None
     with pytest.raises(ConfigError, match="same preset and steps"):
         train(replace(longer, steps=8), resume=True)
 
