@@ -160,7 +160,7 @@ def _paper() -> DetectorConfig:
 
 
 def _lite() -> DetectorConfig:
-    """Sized for the 2-core CPU budgets of DESIGN.md §9 (measurements in README "Presets").
+    """Sized for the 2-core CPU budgets of DESIGN.md §9 (measurements in docs/experiments.md).
 
     360 degrees around the vehicle (cooperation needs the sides and the back too), 0.5 m BEV
     cells, two 2 m z-layers, at most 8 points per voxel. A dense Conv3d over the grid costs 5x
@@ -168,8 +168,8 @@ def _lite() -> DetectorConfig:
     into channels and mixes them with a 1x1 Conv2d (what a (2, 1, 1) Conv3d would do); the
     three stages stay separate. The RPN is kept shallow because training on 2 CPU cores is
     bound by convolution backward passes (about 4x the forward pass). A box refiner after NMS
-    reads the spatial map and the RPN's features around each kept box, twice (README: it took
-    the single vehicle's validation AP@0.7 from 72.6 to 88.8 on HDL-64E).
+    reads the spatial map and the RPN's features around each kept box, twice (it took the single
+    vehicle's validation AP@0.7 from 72.6 to 88.8 on HDL-64E).
     """
     return DetectorConfig(
         name="lite",

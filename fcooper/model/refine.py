@@ -2,7 +2,7 @@
 
 Not in VoxelNet or the paper, and off in the ``paper`` preset. The RPN regresses a car from the
 features at one anchor cell, whose receptive field is centred on the car: it places the end
-nearer the sensor well but hardly reads the far end (README, "The detector"). The refiner
+nearer the sensor well but hardly reads the far end (docs/experiments.md). The refiner
 samples the spatial map (0.5 m cells in ``lite``) and, with ``refine_rpn_features``, the RPN's
 concatenated block features on a grid of points fixed in each box's own frame, covering the car
 and a margin, and an MLP turns those samples into residuals of the box against itself:
