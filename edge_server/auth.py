@@ -1,0 +1,239 @@
+"""Who sent a frame: enrolled Ed25519 keys, the signature headers, replay and clock checks.
+
+DSRC is a broadcast radio: anything sent in clear is heard by every car in range, so a bearer
+token would be too. Each vehicle signs each frame (:mod:`fcooper.signing`, as IEEE 1609.2 signs
+every V2X message) and the operator enrols its public key as ``<keys_dir>/<vehicle_id>.pub``
+(:func:`enroll`, ``edge-server enroll``). Everything here runs before the body is decompressed:
+
+1. :func:`read_claim` parses the headers (vehicle, seq, capture time, signature);
+2. :meth:`Authenticator.precheck` refuses unsigned frames and unknown vehicles before the body
+   is even read (401);
+3. :meth:`Authenticator.verify_signature` checks the signature over the body (403: a forgery,
+   or a frame signed with another vehicle's key), :meth:`Authenticator.check` the optional
+   wall-clock window (409 ``stale``) and the order: seq must increase and capture time must
+   not go back (409 ``replay``); :meth:`Authenticator.commit` records them. Only a verified
+   frame moves a vehicle's seq, so nobody can lock a vehicle out by sending frames in its
+   name; a seq is used up once its frame verified, even if the body then fails to decode.
+   The replay table outlives the store's TTL (a frame replayed after its vehicle was evicted
+   is still refused) and holds one entry per vehicle ever verified, so it is bounded by the
+   enrolled keys (unsigned mode: by ``max_entries``, oldest forgotten first). It lives in the
+   process: after a restart a frame recorded before it would be taken once more, unless
+   ``clock_window`` bounds how old a capture may be.
+
+Enrolment takes effect without a restart (an unknown id is looked up in ``keys_dir`` on a
+miss); removing a key takes a restart. With ``allow_unsigned`` the signature is not checked at
+all (local demos): vehicle, seq and time headers are still required and still checked.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import re
+import shutil
+import time
+from collections import OrderedDict
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+
+from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PublicKey
+
+from edge_server.errors import (
+    HeaderError,
+    ReplayError,
+    StaleError,
+    UnknownVehicleError,
+    UnsignedError,
+)
+from fcooper.errors import SignatureError
+from fcooper.signing import HEADERS, load_public_key, verify_frame
+
+__all__ = [
+    "UNSIGNED_WARNING",
+    "Authenticator",
+    "Claim",
+    "KeyRing",
+    "ReplayGuard",
+    "enroll",
+    "read_claim",
+]
+
+log = logging.getLogger(__name__)
+
+UNSIGNED_WARNING = (
+    "frame signatures are OFF (allow_unsigned): any host that reaches this edge can send "
+    "frames in any vehicle's name; use only for local demos"
+)
+
+# The wire's vehicle ids (fcooper.codec): no "/" or NUL, so "<id>.pub" is always a file name.
+_VEHICLE_ID = re.compile(r"[A-Za-z0-9_.-]{1,64}")
+
+
+@dataclass(frozen=True)
+class Claim:
+    """What a frame's headers say about it; the decoded frame must agree."""
+
+    vehicle_id: str
+    seq: int
+    t: float
+    signature: str | None
+
+
+def read_claim(headers: Mapping[str, str], *, signed: bool) -> Claim:
+    """The claim in ``headers``. Missing headers are :class:`UnsignedError` when signatures are
+    required (401), :class:`HeaderError` otherwise (400); malformed ones :class:`HeaderError`."""
+    names = (HEADERS.vehicle, HEADERS.seq, HEADERS.time) + ((HEADERS.signature,) if signed else ())
+    missing = [name for name in names if not headers.get(name)]
+    if missing:
+        if signed:
+            raise UnsignedError(f"frame is not signed: missing {', '.join(missing)}")
+        raise HeaderError(missing[0], "missing")
+    vehicle_id = headers[HEADERS.vehicle]
+    if not _VEHICLE_ID.fullmatch(vehicle_id):
+        raise HeaderError(HEADERS.vehicle, "must match [A-Za-z0-9_.-]{1,64}")
+    raw_seq = headers[HEADERS.seq]
+    if not raw_seq.isascii() or not raw_seq.isdigit() or len(raw_seq) > 20:
+        raise HeaderError(HEADERS.seq, f"{raw_seq[:32]!r} is not an integer >= 0")
+    seq = int(raw_seq)
+    if seq >= 1 << 64:
+        raise HeaderError(HEADERS.seq, "must be below 2**64")
+    try:
+        t = float(headers[HEADERS.time])
+    except ValueError:
+        t = math.nan
+    if not math.isfinite(t):
+        raise HeaderError(HEADERS.time, f"{headers[HEADERS.time][:32]!r} is not a finite number")
+    return Claim(vehicle_id, seq, t, headers.get(HEADERS.signature))
+
+
+def enroll(keys_dir: Path, vehicle_id: str, keyfile: Path) -> Path:
+    """Enrol ``keyfile`` (a vehicle's PEM public key) as ``keys_dir/<vehicle_id>.pub``.
+
+    The key is parsed first, so a private key, another algorithm or a damaged file is refused
+    (:class:`SignatureError` naming the file), and an id the wire cannot carry too."""
+    if not _VEHICLE_ID.fullmatch(vehicle_id):
+        raise SignatureError(f"vehicle id {vehicle_id!r} must match [A-Za-z0-9_.-]{{1,64}}")
+    load_public_key(keyfile)
+    keys_dir.mkdir(parents=True, exist_ok=True)
+    target = keys_dir / f"{vehicle_id}.pub"
+    tmp = keys_dir / f".{vehicle_id}.pub.tmp"
+    shutil.copyfile(keyfile, tmp)
+    tmp.replace(target)
+    return target
+
+
+class KeyRing:
+    """The enrolled public keys of ``keys_dir``, one ``<vehicle_id>.pub`` per vehicle."""
+
+    def __init__(self, keys_dir: Path | None) -> None:
+        self._dir = keys_dir
+        self._keys: dict[str, Ed25519PublicKey] = {}
+        if keys_dir is None:
+            return
+        if not keys_dir.is_dir():
+            raise SignatureError(f"{keys_dir}: keys directory does not exist")
+        for path in sorted(keys_dir.glob("*.pub")):
+            if _VEHICLE_ID.fullmatch(path.stem):
+                self._keys[path.stem] = load_public_key(path)
+        log.info("%d vehicle keys enrolled in %s", len(self._keys), keys_dir)
+
+    def __len__(self) -> int:
+        return len(self._keys)
+
+    def get(self, vehicle_id: str) -> Ed25519PublicKey | None:
+        """The vehicle's key; looked up on disk on a miss, so an enrolment is seen at once."""
+        key = self._keys.get(vehicle_id)
+        if key is None and self._dir is not None and _VEHICLE_ID.fullmatch(vehicle_id):
+            path = self._dir / f"{vehicle_id}.pub"
+            if path.is_file():
+                key = self._keys[vehicle_id] = load_public_key(path)
+                log.info("vehicle %s enrolled from %s", vehicle_id, path)
+        return key
+
+
+class ReplayGuard:
+    """The last verified (seq, t) per vehicle; seq must increase, t must not go back."""
+
+    def __init__(self, max_entries: int | None = None) -> None:
+        self._last: OrderedDict[str, tuple[int, float]] = OrderedDict()
+        self._max = max_entries
+
+    def check(self, claim: Claim) -> None:
+        last = self._last.get(claim.vehicle_id)
+        if last is None:
+            return
+        seq, t = last
+        if claim.seq <= seq:
+            raise ReplayError(
+                f"seq {claim.seq} of {claim.vehicle_id} is not above its last {seq}", HEADERS.seq
+            )
+        if claim.t < t:
+            raise ReplayError(
+                f"capture time {claim.t} of {claim.vehicle_id} goes back from {t}", HEADERS.time
+            )
+
+    def commit(self, claim: Claim) -> None:
+        """Check again (another request may have committed meanwhile), then record."""
+        self.check(claim)
+        self._last[claim.vehicle_id] = (claim.seq, claim.t)
+        self._last.move_to_end(claim.vehicle_id)
+        while self._max is not None and len(self._last) > self._max:
+            self._last.popitem(last=False)
+
+
+class Authenticator:
+    """The checks of the module docstring, in that order."""
+
+    def __init__(
+        self,
+        keys: KeyRing,
+        replay: ReplayGuard,
+        *,
+        allow_unsigned: bool,
+        clock_window: float | None,
+        wall_clock: Callable[[], float] = time.time,
+    ) -> None:
+        self.keys = keys
+        self.replay = replay
+        self.signed = not allow_unsigned
+        self._window = clock_window
+        self._wall_clock = wall_clock
+
+    def precheck(self, claim: Claim) -> Ed25519PublicKey | None:
+        """Before reading the body: the vehicle's key (None when unsigned), or 401; replays of
+        a seq already seen are refused here too (409), without spending a verification."""
+        key = None
+        if self.signed:
+            key = self.keys.get(claim.vehicle_id)
+            if key is None:
+                raise UnknownVehicleError(f"no key enrolled for vehicle {claim.vehicle_id!r}")
+        self.replay.check(claim)
+        return key
+
+    def verify_signature(self, key: Ed25519PublicKey | None, claim: Claim, body: bytes) -> None:
+        """Raise :class:`SignatureError` (403) unless the signature is the vehicle's over the
+        body. CPU-bound (SHA-256 of the body): callers run it off the event loop."""
+        if key is None:
+            return
+        assert claim.signature is not None  # read_claim requires it when signed
+        try:
+            verify_frame(key, claim.signature, claim.vehicle_id, claim.seq, claim.t, body)
+        except SignatureError as exc:
+            raise SignatureError(f"vehicle {claim.vehicle_id}: {exc}") from None
+
+    def check(self, claim: Claim) -> None:
+        """After the signature: the clock window and the replay check (nothing recorded)."""
+        if self._window is not None:
+            skew = claim.t - self._wall_clock()
+            if abs(skew) > self._window:
+                raise StaleError(
+                    f"capture time is {skew:+.1f} s from the edge's clock, window "
+                    f"{self._window:g} s",
+                    HEADERS.time,
+                )
+        self.replay.check(claim)
+
+    def commit(self, claim: Claim) -> None:
+        """Record the frame's seq and time: the same frame is refused from now on."""
+        self.replay.commit(claim)

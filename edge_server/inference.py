@@ -1,0 +1,121 @@
+"""Fusion and detection off the event loop, behind a bounded queue.
+
+torch runs in a small pool of threads (``inference_workers``; torch releases the GIL in its
+kernels) so the event loop keeps answering ``/healthz`` and reading uploads while a fusion
+runs. At most ``queue_size`` jobs wait for a worker; one more is refused at once with
+:class:`~edge_server.errors.SaturatedError` (503 + Retry-After) instead of letting every
+vehicle's latency grow without bound. Background jobs (re-fusions for late neighbours) only
+start when a worker is free and nobody waits, so they never refuse a vehicle's own upload.
+
+Why one worker (the default), measured on the 2-core CPU machine with lite VFF fusions of 2
+neighbours in bursts of 12 (one capture slot), median of 4 bursts: 1 worker x 1 torch thread
+18.6 fusions/s at 51 ms each; 1 x 2 threads 14.8/s, 62 ms; 2 workers x 1 thread 18.3/s at
+106 ms each (two fusions share the two cores: no more throughput, twice the latency). SFF:
+11.0/s, 9.6/s, 10.1/s. No micro-batching either: batching the receivers of a slot through
+the middle layers and the RPN was slower than running them one by one (B=2: middle 26 ms as
+2 x B=1 vs 66 ms batched, RPN 68 vs 86 ms; B=4: 65 vs 114 ms and 140 vs 131 ms), since on
+CPU the convolutions are already compute-bound at batch 1 and the dense scatter grows with B.
+(The machine was shared with other jobs, load average 2-3: figures are indicative.)
+
+A job whose caller went away (client disconnect) still runs to the end: torch cannot be
+interrupted mid-kernel, and the worker's count stays right.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from collections import OrderedDict
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from functools import partial
+from typing import Any, TypeVar
+
+from edge_server.errors import SaturatedError
+
+__all__ = ["InferencePool"]
+
+T = TypeVar("T")
+# A background job: called when a worker is free, it returns the job to run (None: nothing to
+# do any more); the outcome (result and seconds queued, or the exception) goes to ``Done``.
+Start = Callable[[], Callable[[], Any] | None]
+Done = Callable[[tuple[Any, float] | BaseException], None]
+
+
+class InferencePool:
+    """``workers`` threads, ``queue_size`` waiting jobs at most; used from the event loop."""
+
+    def __init__(self, workers: int, queue_size: int, retry_after: float = 1.0) -> None:
+        self.workers = workers
+        self.queue_size = queue_size
+        self._retry_after = retry_after
+        self._executor = ThreadPoolExecutor(workers, thread_name_prefix="fcooper-infer")
+        self._pending = 0  # submitted and not finished (running + waiting)
+        self._background: OrderedDict[str, tuple[Start, Done]] = OrderedDict()
+
+    @property
+    def depth(self) -> int:
+        """Jobs waiting for a worker."""
+        return max(0, self._pending - self.workers)
+
+    @property
+    def full(self) -> bool:
+        return self._pending >= self.workers + self.queue_size
+
+    def check(self) -> None:
+        """Raise :class:`SaturatedError` if a job submitted now would be refused."""
+        if self.full:
+            raise SaturatedError(
+                f"inference queue full ({self.queue_size} waiting, {self.workers} running)",
+                self._retry_after,
+            )
+
+    async def run(self, job: Callable[[], T]) -> tuple[T, float]:
+        """Run ``job`` on a worker: its result and the seconds it waited for one."""
+        self.check()
+        return await self._submit(job)
+
+    def background(self, key: str, start: Start, done: Done) -> None:
+        """Run a job when a worker is idle and nobody waits, once per ``key`` however often it
+        is asked for before it starts (so at most one entry per key is ever queued)."""
+        self._background[key] = (start, done)
+        self._background.move_to_end(key)
+        self._kick()
+
+    def _kick(self) -> None:
+        while self._background and self._pending < self.workers:
+            _, (start, done) = self._background.popitem(last=False)
+            job = start()
+            if job is not None:
+                task = asyncio.ensure_future(self._submit(job))
+                task.add_done_callback(partial(_deliver, done))
+
+    async def _submit(self, job: Callable[[], T]) -> tuple[T, float]:
+        submitted = time.perf_counter()
+        started: list[float] = []
+
+        def timed() -> T:
+            started.append(time.perf_counter())
+            return job()
+
+        self._pending += 1
+        future = asyncio.get_running_loop().run_in_executor(self._executor, timed)
+        future.add_done_callback(self._done)
+        # shield: a cancelled caller leaves the job (and the count in _done) to finish.
+        result = await asyncio.shield(future)
+        return result, started[0] - submitted
+
+    def _done(self, _: object) -> None:
+        self._pending -= 1
+        self._kick()
+
+    def shutdown(self) -> None:
+        self._background.clear()
+        self._executor.shutdown(wait=True, cancel_futures=True)
+
+
+def _deliver(done: Done, task: asyncio.Future[tuple[Any, float]]) -> None:
+    if task.cancelled():
+        return
+    error = task.exception()
+    done(error if error is not None else task.result())

@@ -1,0 +1,320 @@
+"""One upload, from verified bytes to the fused boxes, and the re-fusions it triggers.
+
+The steps of :meth:`FramePipeline.handle`, each timed where it costs:
+
+1. the signature over the body (off the event loop: SHA-256 of the body), then the clock
+   window, replay and rate checks (:mod:`edge_server.auth`, :mod:`edge_server.ratelimit`);
+2. ``decode`` in the decode pool, with the limits derived from the detector
+   (:mod:`edge_server.model`); the frame must agree with its headers and be of an accepted
+   kind, and :func:`fcooper.edge.check_model` refuses another model, grid or channel count
+   (409) before it is stored;
+3. the store keeps it as its vehicle's latest; earlier vehicles of the same slot that missed
+   it are queued for a re-fusion;
+4. ``slot_wait``: the request waits (asyncio) for the neighbours expected in its slot
+   (:mod:`edge_server.slots`) or the deadline;
+5. ``queue`` + fusion: :func:`fcooper.edge.fuse_and_detect` with the store's latest frames, in
+   the inference pool (:mod:`edge_server.inference`); ``total`` is the request's edge time.
+
+Re-fusion (a neighbour of the slot came after the receiver was answered): the receiver is
+queued once (a dict keyed by vehicle, so at most ``max_vehicles`` wait), runs only when a
+worker is idle, and at most ``max_refusions`` times per frame; its stored detections
+(``GET /v1/vehicles/{id}/detections``) then carry the neighbour, with ``revision`` counting up.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import time
+from collections.abc import AsyncIterator, Callable
+from concurrent.futures import ThreadPoolExecutor
+from contextlib import asynccontextmanager
+from dataclasses import dataclass
+from functools import partial
+from typing import Any, cast
+
+import numpy as np
+import numpy.typing as npt
+import torch
+from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PublicKey
+
+from edge_server.auth import Authenticator, Claim
+from edge_server.body import inflated_size
+from edge_server.errors import HeaderError, SaturatedError
+from edge_server.inference import InferencePool
+from edge_server.metrics import EdgeMetrics
+from edge_server.model import EdgeModel
+from edge_server.ratelimit import RateLimiter
+from edge_server.schemas import FrameResult, Mode, SkippedNeighbour
+from edge_server.settings import EdgeSettings
+from edge_server.slots import SlotBoard, fusable, missing_neighbours
+from edge_server.store import StoredFrame, VehicleStore
+from fcooper.codec import (
+    BoxesPayload,
+    PointsPayload,
+    SpatialPayload,
+    VoxelPayload,
+    WireFrame,
+    decode,
+)
+from fcooper.edge import EdgeResult, FusionSettings, check_model, fuse_and_detect
+from fcooper.errors import InputError
+from fcooper.signing import HEADERS
+
+__all__ = ["FramePipeline", "Upload", "fusion_settings"]
+
+log = logging.getLogger(__name__)
+
+_DECIMALS = 4
+
+
+@dataclass(frozen=True)
+class Upload:
+    """One request as the router read it, nothing verified yet but the key's enrolment: the
+    claim from its headers, the sender's key (None when unsigned), the body as received, its
+    compression and when the request began (``time.perf_counter``)."""
+
+    claim: Claim
+    key: Ed25519PublicKey | None
+    body: bytes
+    compression: str
+    started: float
+
+
+def fusion_settings(settings: EdgeSettings) -> FusionSettings:
+    return FusionSettings(settings.tol, settings.comm_range, settings.max_skew, settings.pose_gate)
+
+
+def _elements(frame: WireFrame) -> int:
+    payload = frame.payload
+    if isinstance(payload, VoxelPayload):
+        return len(payload.coords)
+    if isinstance(payload, SpatialPayload):
+        return len(payload.cells)
+    if isinstance(payload, PointsPayload):
+        return len(payload.points)
+    assert isinstance(payload, BoxesPayload)
+    return len(payload.boxes)
+
+
+def _rounded(values: npt.NDArray[np.floating] | torch.Tensor) -> list[Any]:
+    """Numbers for JSON at 0.1 mm / 1e-4 rad: float32 digits beyond that are noise, and a
+    hundred boxes' answer stays a few kB."""
+    array = values.detach().cpu().numpy() if isinstance(values, torch.Tensor) else values
+    rounded: list[Any] = np.round(array.astype(np.float64), _DECIMALS).tolist()
+    return rounded
+
+
+def _result(frame: WireFrame, result: EdgeResult, seconds: dict[str, float]) -> FrameResult:
+    det = result.detections
+    return FrameResult(
+        vehicle_id=frame.vehicle_id,
+        seq=frame.seq,
+        t=frame.t,
+        mode=cast(Mode, result.mode),  # fcooper.edge.MODES' values
+        boxes=_rounded(det.boxes),
+        world_boxes=_rounded(result.world_boxes),
+        scores=_rounded(det.scores),
+        fused=list(result.fused),
+        skipped=[SkippedNeighbour(**vars(s)) for s in result.skipped],
+        times_ms={stage: round(s * 1e3, 3) for stage, s in seconds.items()},
+    )
+
+
+class FramePipeline:
+    """The steps of the module docstring over one store, pool and set of checks."""
+
+    def __init__(
+        self,
+        settings: EdgeSettings,
+        model: EdgeModel,
+        store: VehicleStore,
+        auth: Authenticator,
+        rate: RateLimiter,
+        pool: InferencePool,
+        metrics: EdgeMetrics,
+    ) -> None:
+        self.settings = settings
+        self.model = model
+        self.store = store
+        self.auth = auth
+        self.rate = rate
+        self.pool = pool
+        self.metrics = metrics
+        self.fusion = fusion_settings(settings)
+        self.board = SlotBoard()
+        self._decoder = ThreadPoolExecutor(settings.decode_workers, "fcooper-decode")
+        self.in_flight = 0
+
+    def close(self) -> None:
+        self._decoder.shutdown(wait=True, cancel_futures=True)
+        self.pool.shutdown()
+
+    @asynccontextmanager
+    async def admit(self, claim: Claim) -> AsyncIterator[None]:
+        """Hold one of ``max_in_flight`` places, refusing at once (before the body is read)
+        when none is free, the inference queue is full or the vehicle has no rate token."""
+        if self.in_flight >= self.settings.max_in_flight:
+            raise SaturatedError(f"{self.in_flight} requests in flight", 1.0)
+        self.pool.check()
+        self.rate.check(claim.vehicle_id)
+        self.in_flight += 1
+        try:
+            yield
+        finally:
+            self.in_flight -= 1
+
+    async def handle(self, upload: Upload) -> FrameResult:
+        """Steps 1-5 of the module docstring; raises the errors that :mod:`edge_server.errors`
+        maps to statuses."""
+        loop = asyncio.get_running_loop()
+        claim = upload.claim
+        await loop.run_in_executor(
+            self._decoder, self.auth.verify_signature, upload.key, claim, upload.body
+        )
+        self.auth.check(claim)
+        # A token only for a frame that is neither forged nor replayed: nobody else can spend
+        # a vehicle's tokens; the seq is used up only when the frame gets one.
+        self.rate.take(claim.vehicle_id)
+        self.auth.commit(claim)
+        seconds: dict[str, float] = {}
+        start = time.perf_counter()
+        frame = await loop.run_in_executor(
+            self._decoder, decode, upload.body, upload.compression, self.model.limits
+        )
+        seconds["decode"] = time.perf_counter() - start
+        self._check(frame, claim)
+        self.store.put(frame, len(upload.body))
+        self._count_frame(frame, upload)
+        await self.board.arrived()
+        for entry in self.store.all():  # the earlier vehicles of this slot that missed it
+            if entry.vehicle_id != frame.vehicle_id and self._missed(entry, [frame]):
+                self._queue_refusion(entry.vehicle_id)
+        start = time.perf_counter()
+        await self._wait_for_slot(frame)
+        seconds["slot_wait"] = time.perf_counter() - start
+        result, seconds["queue"] = await self.pool.run(self._fusion_job(frame))
+        seconds.update(result.times)
+        seconds["total"] = time.perf_counter() - upload.started
+        answer = _result(frame, result, seconds)
+        self._count_result(result, seconds)
+        if self.store.set_detections(frame.vehicle_id, answer):
+            self._refresh(frame.vehicle_id)  # a neighbour came while this one was queued
+        return answer
+
+    def _check(self, frame: WireFrame, claim: Claim) -> None:
+        """The decoded frame agrees with its headers, is of a kind this edge takes, and was
+        made by this edge's model on its grid with its channels (else 409)."""
+        for name, header, value in (
+            (HEADERS.vehicle, claim.vehicle_id, frame.vehicle_id),
+            (HEADERS.seq, claim.seq, frame.seq),
+            (HEADERS.time, claim.t, frame.t),
+        ):
+            if header != value:
+                raise HeaderError(name, f"says {header!r}, the frame {value!r}")
+        if frame.kind not in self.settings.kinds:
+            raise InputError(
+                "kind", f"{frame.kind} frames are not accepted here ({list(self.settings.kinds)})"
+            )
+        check_model(self.model.loaded.detector, frame, self.model.model_id)
+
+    def _others(self, vehicle_id: str) -> list[WireFrame]:
+        return [e.frame for e in self.store.all() if e.vehicle_id != vehicle_id]
+
+    async def _wait_for_slot(self, frame: WireFrame) -> None:
+        """Until every neighbour expected in ``frame``'s slot has a frame of this slot or
+        later (or is gone), or ``slot_wait`` passes. Who is expected is decided once; each
+        arrival then costs a dict look-up per missing neighbour, not a selection over all."""
+        if self.settings.slot_wait <= 0:
+            return
+        detector, model = self.model.loaded.detector, self.model.model_id
+        others = self._others(frame.vehicle_id)
+        missing = missing_neighbours(detector, frame, others, self.fusion, model)
+        horizon = frame.t - self.fusion.max_skew
+
+        def arrived() -> bool:
+            entries = (self.store.get(vid) for vid in missing)
+            return all(e is None or e.frame.t >= horizon for e in entries)
+
+        if missing:
+            await self.board.wait(arrived, self.settings.slot_wait)
+
+    def _fusion_job(self, frame: WireFrame) -> partial[EdgeResult]:
+        """The fusion of ``frame`` with the store's latest frames as they are now."""
+        return partial(
+            fuse_and_detect,
+            self.model.loaded.detector,
+            frame,
+            self._others(frame.vehicle_id),
+            self.fusion,
+            model=self.model.model_id,
+        )
+
+    # -- re-fusion -------------------------------------------------------------------------
+
+    def _missed(self, entry: StoredFrame, candidates: list[WireFrame]) -> bool:
+        """Whether fusion would now take in one of ``candidates`` that the entry's answered
+        detections lack, and the entry may still be re-fused. No detections yet: its own
+        request is still in flight and will see the candidates itself."""
+        if entry.detections is None or entry.revision >= self.settings.max_refusions:
+            return False
+        detector, model = self.model.loaded.detector, self.model.model_id
+        now = fusable(detector, entry.frame, candidates, self.fusion, model)
+        return bool(now - set(entry.detections.fused))
+
+    def _refresh(self, vehicle_id: str) -> None:
+        """Queue a re-fusion of the vehicle if a stored neighbour is missing from its latest
+        detections."""
+        entry = self.store.get(vehicle_id)
+        if entry is not None and self._missed(entry, self._others(vehicle_id)):
+            self._queue_refusion(vehicle_id)
+
+    def _queue_refusion(self, vehicle_id: str) -> None:
+        self.pool.background(
+            vehicle_id,
+            partial(self._start_refusion, vehicle_id),
+            partial(self._refused, vehicle_id),
+        )
+
+    def _start_refusion(self, vehicle_id: str) -> Callable[[], tuple[WireFrame, EdgeResult]] | None:
+        """The re-fusion job, if it is still needed now that a worker is free."""
+        entry = self.store.get(vehicle_id)
+        if entry is None or not self._missed(entry, self._others(vehicle_id)):
+            return None
+        frame, job = entry.frame, self._fusion_job(entry.frame)
+        return lambda: (frame, job())
+
+    def _refused(
+        self,
+        vehicle_id: str,
+        outcome: tuple[tuple[WireFrame, EdgeResult], float] | BaseException,
+    ) -> None:
+        if isinstance(outcome, BaseException):
+            log.error("re-fusion of %s failed: %r", vehicle_id, outcome)
+            self.metrics.refusions.labels("failed").inc()
+            return
+        (frame, result), queued = outcome
+        answer = _result(frame, result, {"queue": queued, **result.times})
+        updated = self.store.set_detections(vehicle_id, answer)
+        self.metrics.refusions.labels("updated" if updated else "superseded").inc()
+        if updated:
+            self._refresh(vehicle_id)
+
+    # -- metrics ---------------------------------------------------------------------------
+
+    def _count_frame(self, frame: WireFrame, upload: Upload) -> None:
+        m, kind, vid = self.metrics, frame.kind, frame.vehicle_id
+        m.wire_bytes.labels(kind, vid).inc(len(upload.body))
+        inflated = inflated_size(upload.body, upload.compression)
+        if inflated is not None:
+            m.decompressed_bytes.labels(kind, vid).inc(inflated)
+        m.frame_bytes.labels(kind).observe(len(upload.body))
+        m.elements.labels(kind).observe(_elements(frame))
+
+    def _count_result(self, result: EdgeResult, seconds: dict[str, float]) -> None:
+        m = self.metrics
+        m.frames.labels(result.mode).inc()
+        m.fused.inc(len(result.fused))
+        for skipped in result.skipped:
+            m.skipped.labels(skipped.reason).inc()
+        m.observe_times(seconds)

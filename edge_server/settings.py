@@ -1,0 +1,141 @@
+"""The edge's configuration: environment (``FCOOPER_EDGE_*``) and ``edge-server serve`` options.
+
+pydantic-settings at the process edge only (STYLE.md habit 2): everything below receives a
+validated, frozen :class:`EdgeSettings`. :func:`get_settings` reads the environment once;
+tests build their own ``EdgeSettings(...)`` and hand it to :func:`edge_server.app.create_app`.
+
+List settings (``kinds``, ``compressions``, ``dtypes``) are comma-separated in the environment
+and on the command line (``FCOOPER_EDGE_KINDS=voxel,spatial``); ``pose_gate`` is ``"M,DEG"``.
+Sizes left unset (``max_decompressed_bytes``, ``max_body_bytes``) are derived from the loaded
+detector's grid and channels (:mod:`edge_server.model`), so a frame can never declare more than
+this model could ever send.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+from pydantic import Field, PositiveFloat, PositiveInt, field_validator, model_validator
+from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
+
+__all__ = ["EdgeSettings", "get_settings"]
+
+# The wire's vocabularies (fcooper.codec KINDS, COMPRESSIONS, DTYPES), repeated here so that
+# reading settings (``edge-server --help``) does not import torch; a test pins them equal.
+_KINDS = ("voxel", "spatial", "points", "boxes")
+_COMPRESSIONS = ("zstd", "gzip")
+_DTYPES = ("f32", "f16", "u8")
+
+_MiB = 1 << 20
+
+
+def _shipped_weights() -> Path:
+    """fcooper.model.weights.SHIPPED_WEIGHTS, found without importing torch (a test pins it)."""
+    import fcooper
+
+    return Path(fcooper.__file__).resolve().parent / "weights" / "lite.pt"
+
+
+def _split(value: Any) -> Any:
+    """``"a,b"`` -> ``("a", "b")`` for the environment and the command line."""
+    if isinstance(value, str):
+        return tuple(part.strip() for part in value.split(",") if part.strip())
+    return value
+
+
+class EdgeSettings(BaseSettings):
+    """Every knob of one edge server; units are metres, seconds and bytes."""
+
+    model_config = SettingsConfigDict(env_prefix="FCOOPER_EDGE_", frozen=True, extra="forbid")
+
+    host: str = Field(default="127.0.0.1", description="Address uvicorn binds.")
+    port: int = Field(default=8000, ge=0, le=65535, description="TCP port (0: any free one).")
+    weights: Path = Field(
+        default_factory=_shipped_weights, description="Detector weights (default: shipped lite)."
+    )
+    kinds: Annotated[tuple[str, ...], NoDecode] = Field(
+        default=_KINDS,
+        description="Payload kinds taken: voxel (VFF), spatial (SFF), points, boxes",
+    )
+    compressions: Annotated[tuple[str, ...], NoDecode] = Field(
+        default=_COMPRESSIONS, description="Content-Encodings taken."
+    )
+    dtypes: Annotated[tuple[str, ...], NoDecode] = Field(
+        default=_DTYPES, description="Feature encodings taken."
+    )
+    comm_range: float = Field(default=100.0, ge=0, description="Fuse neighbours within (m).")
+    max_skew: float = Field(default=0.05, ge=0, description="Fuse frames captured within (s).")
+    tol: float = Field(default=0.1, ge=0, description="VFF voxel-boundary tolerance (m).")
+    pose_gate: Annotated[tuple[float, float] | None, NoDecode] = Field(
+        default=None, description="'M,DEG': do not fuse a frame reporting a worse pose sigma."
+    )
+    slot_wait: float = Field(
+        default=0.1, ge=0, le=10, description="Deadline (s) to wait for a slot's neighbours."
+    )
+    max_refusions: int = Field(
+        default=2, ge=0, description="Re-fusions of a frame for its slot's late neighbours."
+    )
+    ttl: PositiveFloat = Field(default=3.0, description="Forget a vehicle silent this long (s).")
+    max_vehicles: PositiveInt = Field(default=64, description="Vehicles stored at once.")
+    max_store_bytes: PositiveInt = Field(default=256 * _MiB, description="Decoded bytes stored.")
+    max_body_bytes: PositiveInt | None = Field(
+        default=None, description="Body cap (default: the largest f32 frame, compressed)."
+    )
+    max_decompressed_bytes: PositiveInt | None = Field(
+        default=None, description="Inflated cap (default: the largest f32 frame of the model)."
+    )
+    max_points: PositiveInt = Field(
+        default=250_000, le=1 << 22, description="Points (raw fusion) or boxes in one frame."
+    )
+    memory_budget_bytes: PositiveInt = Field(
+        default=2048 * _MiB, description="Bound on bodies + decoding + store + fusion memory."
+    )
+    max_in_flight: PositiveInt = Field(default=64, description="Frame requests handled at once.")
+    decode_workers: PositiveInt = Field(default=2, description="Threads that decode frames.")
+    inference_workers: PositiveInt = Field(default=1, description="Threads that fuse, detect.")
+    queue_size: int = Field(default=32, ge=0, description="Fusions that may wait; then 503.")
+    # 1: on 2 cores, one torch thread served as many VFF fusions/s as two (18.6 vs 14.8 in
+    # slot bursts of 12) at a lower latency, and left the other core to HTTP and decoding.
+    torch_threads: PositiveInt | None = Field(default=1, description="torch CPU threads.")
+    rate_limit_hz: float = Field(
+        default=5.0, ge=0, description="Sustained frames/s per vehicle (0: no limit)."
+    )
+    rate_burst: PositiveInt = Field(default=3, description="Frames a vehicle may send at once.")
+    keys_dir: Path | None = Field(default=None, description="Enrolled keys, <vehicle_id>.pub.")
+    allow_unsigned: bool = Field(default=False, description="Take unsigned frames (demos only).")
+    clock_window: PositiveFloat | None = Field(
+        default=None, description="Refuse capture times this far (s) from the wall clock."
+    )
+    log_level: Literal["critical", "error", "warning", "info", "debug"] = Field(
+        default="info", description="Log level of the edge and uvicorn."
+    )
+
+    @field_validator("kinds", "compressions", "dtypes", mode="before")
+    @classmethod
+    def _lists(cls, value: Any) -> Any:
+        return _split(value)
+
+    @field_validator("pose_gate", mode="before")
+    @classmethod
+    def _gate(cls, value: Any) -> Any:
+        return _split(value) if value != "" else None
+
+    @model_validator(mode="after")
+    def _vocabularies(self) -> EdgeSettings:
+        for name, known in (("kinds", _KINDS), ("compressions", _COMPRESSIONS)):
+            chosen = getattr(self, name)
+            if not chosen or set(chosen) - set(known):
+                raise ValueError(f"{name} must be a non-empty subset of {list(known)}")
+        if not self.dtypes or set(self.dtypes) - set(_DTYPES):
+            raise ValueError(f"dtypes must be a non-empty subset of {list(_DTYPES)}")
+        if not self.allow_unsigned and self.keys_dir is None:
+            raise ValueError("keys_dir is required unless allow_unsigned is set")
+        return self
+
+
+@lru_cache(maxsize=1)
+def get_settings() -> EdgeSettings:
+    """The settings from the environment, read once per process."""
+    return EdgeSettings()

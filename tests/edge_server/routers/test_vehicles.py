@@ -1,0 +1,27 @@
+"""GET /v1/vehicles and GET /v1/vehicles/{id}/detections."""
+
+from __future__ import annotations
+
+import pytest
+
+from ..conftest import EdgeFactory, Fleet
+
+pytestmark = pytest.mark.asyncio
+
+
+async def test_the_store_and_the_latest_detections(edge: EdgeFactory, fleet: Fleet) -> None:
+    async with edge() as client:
+        assert (await client.get("/v1/vehicles")).json() == []
+        upload = fleet.upload("car0", 4, 2.0, x=1.5)
+        posted = await client.post("/v1/frames", **upload)
+        listed = (await client.get("/v1/vehicles")).json()
+        latest = (await client.get("/v1/vehicles/car0/detections")).json()
+        unknown = await client.get("/v1/vehicles/car9/detections")
+        malformed = await client.get("/v1/vehicles/car%20nine/detections")
+    (car0,) = listed
+    assert car0["vehicle_id"] == "car0" and car0["kind"] == "voxel" and car0["seq"] == 4
+    assert car0["pose"][0] == 1.5 and car0["pose_sigma"] is None and car0["revision"] == 0
+    assert car0["body_bytes"] == len(upload["content"]) and car0["stored_bytes"] > 0
+    assert latest == posted.json() | {"revision": 0}
+    assert unknown.status_code == 404 and unknown.json()["error"] == "not_found"
+    assert malformed.status_code == 422 and malformed.json()["error"] == "validation"

@@ -1,0 +1,60 @@
+"""Headers, enrolled keys, replay order: the checks made before a body is decompressed."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from edge_server.auth import Claim, KeyRing, ReplayGuard, enroll, read_claim
+from edge_server.errors import HeaderError, ReplayError, UnsignedError
+from fcooper.errors import SignatureError
+from fcooper.signing import HEADERS, generate_keys
+
+GOOD = {HEADERS.vehicle: "car0", HEADERS.seq: "7", HEADERS.time: "1.25", HEADERS.signature: "x"}
+
+
+def test_read_claim() -> None:
+    assert read_claim(GOOD, signed=True) == Claim("car0", 7, 1.25, "x")
+    unsigned = {k: v for k, v in GOOD.items() if k != HEADERS.signature}
+    assert read_claim(unsigned, signed=False).signature is None
+    with pytest.raises(UnsignedError, match=HEADERS.signature):
+        read_claim(unsigned, signed=True)
+    for name, value in [
+        (HEADERS.vehicle, "car/../0"),
+        (HEADERS.seq, "1e3"),
+        (HEADERS.seq, "٣"),  # a digit, but not an ASCII one
+        (HEADERS.seq, str(1 << 64)),
+        (HEADERS.time, "inf"),
+        (HEADERS.time, "soon"),
+    ]:
+        with pytest.raises(HeaderError) as info:
+            read_claim(GOOD | {name: value}, signed=True)
+        assert info.value.field == name
+
+
+def test_keys_enrol_and_are_found_without_a_restart(tmp_path: Path) -> None:
+    pair = generate_keys(tmp_path / "car0")
+    (tmp_path / "keys").mkdir()
+    ring = KeyRing(tmp_path / "keys")
+    assert ring.get("car0") is None
+    target = enroll(tmp_path / "keys", "car0", pair.public)
+    assert target.name == "car0.pub" and ring.get("car0") is not None and len(ring) == 1
+    with pytest.raises(SignatureError, match="not a PEM"):
+        enroll(tmp_path / "keys", "car1", pair.private)  # the private key is never enrolled
+    with pytest.raises(SignatureError, match="vehicle id"):
+        enroll(tmp_path / "keys", "../car1", pair.public)
+    with pytest.raises(SignatureError, match="does not exist"):
+        KeyRing(tmp_path / "nowhere")
+
+
+def test_replay_guard_orders_seq_and_time() -> None:
+    guard = ReplayGuard(max_entries=2)
+    guard.commit(Claim("car0", 5, 10.0, None))
+    for seq, t in ((5, 11.0), (4, 11.0), (6, 9.5)):
+        with pytest.raises(ReplayError):
+            guard.check(Claim("car0", seq, t, None))
+    guard.commit(Claim("car0", 6, 10.0, None))  # the same capture time again is fine
+    guard.commit(Claim("car1", 0, 0.0, None))
+    guard.commit(Claim("car2", 0, 0.0, None))  # past max_entries: the oldest (car0) goes
+    guard.check(Claim("car0", 0, 0.0, None))

@@ -1,0 +1,108 @@
+"""The bounded inference pool: jobs off the event loop, 503 at once when full, background
+jobs only on an idle worker, once per key."""
+
+from __future__ import annotations
+
+import asyncio
+import threading
+import time
+from typing import Any
+
+import httpx
+import pytest
+
+from edge_server.errors import SaturatedError
+from edge_server.inference import InferencePool
+
+from .conftest import EdgeFactory, Fleet
+
+pytestmark = pytest.mark.asyncio
+
+
+async def test_jobs_run_off_the_loop_and_report_their_wait() -> None:
+    pool = InferencePool(workers=1, queue_size=4)
+    gate = threading.Event()
+    first = asyncio.ensure_future(pool.run(lambda: gate.wait(5) and threading.get_ident()))
+    second = asyncio.ensure_future(pool.run(lambda: 2))
+    await asyncio.sleep(0.1)
+    assert pool.depth == 1  # the loop is free while the worker is busy
+    gate.set()
+    (ident, _), (value, waited) = await first, await second
+    assert ident != threading.get_ident() and value == 2 and waited >= 0.05
+    pool.shutdown()
+
+
+async def test_a_full_queue_refuses_at_once() -> None:
+    pool = InferencePool(workers=1, queue_size=1)
+    gate = threading.Event()
+    running = [asyncio.ensure_future(pool.run(lambda: gate.wait(5))) for _ in range(2)]
+    await asyncio.sleep(0.05)
+    assert pool.full
+    start = time.perf_counter()
+    with pytest.raises(SaturatedError) as info:
+        await pool.run(lambda: None)
+    assert time.perf_counter() - start < 0.05 and info.value.retry_after > 0
+    gate.set()
+    await asyncio.gather(*running)
+    assert not pool.full
+    pool.shutdown()
+
+
+async def test_background_jobs_wait_for_an_idle_worker_once_per_key() -> None:
+    pool = InferencePool(workers=1, queue_size=4)
+    gate = threading.Event()
+    done: list[Any] = []
+    started: list[str] = []
+
+    def start(name: str) -> Any:
+        started.append(name)
+        return lambda: name
+
+    busy = asyncio.ensure_future(pool.run(lambda: gate.wait(5)))
+    await asyncio.sleep(0.05)
+    for _ in range(3):  # asked three times while the worker is busy: queued once
+        pool.background("car0", lambda: start("car0"), done.append)
+    pool.background("car1", lambda: None, done.append)  # nothing to do by the time it starts
+    assert started == []
+    gate.set()
+    await busy
+    for _ in range(20):
+        if done:
+            break
+        await asyncio.sleep(0.02)
+    assert started == ["car0"] and [result for result, _ in done] == ["car0"]
+    pool.shutdown()
+
+
+async def test_saturation_answers_503_quickly_not_timeouts(
+    edge: EdgeFactory, fleet: Fleet, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import edge_server.pipeline
+
+    real = edge_server.pipeline.fuse_and_detect
+
+    def slow(*args: Any, **kwargs: Any) -> Any:
+        time.sleep(0.5)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(edge_server.pipeline, "fuse_and_detect", slow)
+    async with edge(queue_size=1, inference_workers=1) as client:
+
+        async def post(vid: str) -> tuple[httpx.Response, float]:
+            start = time.perf_counter()
+            response = await client.post("/v1/frames", **fleet.upload(vid, 0, 0.0))
+            return response, time.perf_counter() - start
+
+        posts = [asyncio.ensure_future(post(vid)) for vid in ("car0", "car1", "car2", "car3")]
+        await asyncio.sleep(0.2)  # a fusion is running now, another one waiting
+        health_start = time.perf_counter()
+        health = await client.get("/healthz")
+        health_time = time.perf_counter() - health_start
+        results = await asyncio.gather(*posts)
+    codes = sorted(r.status_code for r, _ in results)
+    assert codes == [200, 200, 503, 503], codes
+    for response, elapsed in results:
+        if response.status_code == 503:
+            assert elapsed < 0.3 and response.headers["Retry-After"] == "1"
+            assert response.json()["error"] == "saturated"
+    assert health.status_code == 200 and health_time < 0.2
