@@ -17,8 +17,8 @@ receiver's, and why each of the others is not (:data:`SKIP_REASONS`):
 - ``range``: farther than ``comm_range`` from the receiver (reported poses);
 - ``skew``: captured more than ``max_skew`` seconds from the receiver.
 
-:func:`fuse_and_detect` checks every frame it is given (finite pose and values, the same model)
-before any fusion, fuses, finishes detection one timed stage at a time and returns the boxes in
+:func:`fuse_and_detect` checks the receiver's frame and every neighbour's it fuses (finite pose
+and values, the same model) before any fusion, fuses, finishes detection one timed stage at a time and returns the boxes in
 the receiver's LiDAR frame and in the world frame. The vehicle side is :mod:`fcooper.vehicle`.
 """
 
@@ -243,14 +243,15 @@ def fuse_and_detect(
     model: the edge's model id (``LoadedWeights.model_id``); when given, a receiver frame of
     another model raises :class:`ModelMismatchError` and a neighbour's is skipped. Grid and
     channel counts are always checked against ``detector``. Raises :class:`InputError` for a
-    non-finite pose or value in any frame given, before anything is fused.
+    non-finite pose or value in the receiver's frame or a neighbour's that would be fused,
+    before anything is fused.
     """
     settings = settings or FusionSettings()
     detector.eval()
     check_model(detector, receiver, model)
-    for frame in (receiver, *others):
-        check_values(frame)
     peers, skipped = select_neighbours(detector, receiver, others, settings, model)
+    for frame in (receiver, *peers):  # only what will be fused: the store holds many frames
+        check_values(frame)
     T_world_r = pose_to_matrix(np.asarray(receiver.pose))
     links = [relative_transform(T_world_r, pose_to_matrix(np.asarray(f.pose))) for f in peers]
     senders = [(f.payload, T) for f, T in zip(peers, links, strict=True)]
