@@ -18,8 +18,9 @@ receiver's, and why each of the others is not (:data:`SKIP_REASONS`):
 - ``skew``: captured more than ``max_skew`` seconds from the receiver.
 
 :func:`fuse_and_detect` checks the receiver's frame and every neighbour's it fuses (finite pose
-and values, the same model) before any fusion, fuses, finishes detection one timed stage at a time and returns the boxes in
-the receiver's LiDAR frame and in the world frame. The vehicle side is :mod:`fcooper.vehicle`.
+and values, the same model) before any fusion, fuses, finishes detection one timed stage at a
+time and returns the boxes in the receiver's LiDAR frame and in the world frame. The vehicle
+side is :mod:`fcooper.vehicle`.
 """
 
 from __future__ import annotations
