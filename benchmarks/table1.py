@@ -70,7 +70,7 @@ def main() -> None:
         "",
         f"AP@0.7 (%), rotated BEV IoU, cooperative ground truth (cars with ≥ {meta['min_points']} "
         f"hits from any connected vehicle), near < 20 m / far. {meta['samples']} receiver "
-        f"samples per mode; weights `{args.weights}` (sha256 `{meta['sha256'][:16]}`). "
+        f"samples per mode; weights `{meta['weights']}` (sha256 `{meta['sha256'][:16]}`). "
         f"Machine: {meta['machine']['cpu']}, {meta['machine']['cores']} cores.",
         "",
         "The last two columns say how much the scenes hide: cooperative ground-truth cars over all "

@@ -23,7 +23,7 @@ from fcooper.lab.evaluate import (
 from fcooper.lab.inspection import DEFAULT_MIN_POINTS
 from fcooper.lab.machine import machine_info
 from fcooper.lab.samples import GroundTruth
-from fcooper.model.weights import load_detector
+from fcooper.model.weights import display_path, load_detector
 
 __all__ = ["EvalProgress", "EvalReport", "percent", "run_evaluation", "visibility"]
 
@@ -210,7 +210,7 @@ def run_evaluation(
         frames_by_mode[mode] = eval_frames
     meta = {
         "split": split,
-        "weights": str(weights),
+        "weights": display_path(weights),
         "sha256": loaded.sha256,
         "preset": loaded.detector.config.name,
         "scenes_per_pair": scenes,

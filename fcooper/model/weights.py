@@ -31,6 +31,7 @@ __all__ = [
     "InitRecord",
     "LoadedWeights",
     "config_record",
+    "display_path",
     "file_sha256",
     "init_from",
     "load_detector",
@@ -43,6 +44,16 @@ __all__ = [
 # The weights that ship inside the package (``fcooper train`` wrote them; recipe in lite.json):
 # found from the installed package, whatever the current directory.
 SHIPPED_WEIGHTS = Path(__file__).resolve().parents[1] / "weights" / "lite.pt"
+
+
+def display_path(path: Path | str) -> str:
+    """``path`` as reports print it: the shipped file as ``fcooper/weights/<name>`` (wherever the
+    package is installed), any other as given."""
+    p = Path(path)
+    try:
+        return str(p.resolve().relative_to(SHIPPED_WEIGHTS.parents[2]))
+    except ValueError:
+        return str(p)
 
 
 def file_sha256(path: Path) -> str:
