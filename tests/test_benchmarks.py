@@ -70,8 +70,11 @@ def test_options_from_any_directory(tmp_path: Path) -> None:
     assert result.returncode == 0, result.stderr[-3000:]
     text = " ".join(result.stdout.split())  # argparse wraps long defaults
     assert "--out DIR directory for the results: table1.md, table1.json" in text
-    assert f"(default: {ROOT / 'benchmarks' / 'results'})" in text
-    assert f"default: {SHIPPED_WEIGHTS}" in text and f"default: {default_data_root()}" in text
+    # argparse also breaks a long path after a hyphen ("/tmp/ci-" "check/..."): compare the
+    # paths with every space taken out.
+    packed = "".join(result.stdout.split())
+    assert f"(default:{ROOT / 'benchmarks' / 'results'})" in packed
+    assert f"default:{SHIPPED_WEIGHTS}" in packed and f"default:{default_data_root()}" in packed
     assert "runs/data" not in text
 
 
