@@ -47,6 +47,15 @@ class StoredFrame:
     stored_bytes: int
     detections: FrameResult | None = None
     revision: int = 0
+    # The vehicle's last detections of an earlier frame and their revision, until this frame's
+    # answer is there: a reader (a dashboard) keeps boxes, with their seq and t, meanwhile.
+    previous: tuple[FrameResult, int] | None = None
+
+    def latest_detections(self) -> tuple[FrameResult, int] | None:
+        """This frame's detections and revision, else the previous frame's, else None."""
+        if self.detections is not None:
+            return self.detections, self.revision
+        return self.previous
 
     @property
     def vehicle_id(self) -> str:
@@ -121,7 +130,8 @@ class MemoryStore:
             raise StoreFullError(
                 f"{size} bytes would take the store past {self._max_bytes}", self._ttl, "bytes"
             )
-        entry = StoredFrame(frame, self._clock(), body_bytes, size)
+        previous = old.latest_detections() if old is not None else None
+        entry = StoredFrame(frame, self._clock(), body_bytes, size, previous=previous)
         self._entries.pop(frame.vehicle_id, None)  # re-insert: the dict stays ordered by arrival
         self._entries[frame.vehicle_id] = entry
         self._bytes = total

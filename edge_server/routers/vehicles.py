@@ -40,8 +40,11 @@ async def list_vehicles(state: StateDep) -> list[VehicleSummary]:
 @router.get("/{vehicle_id}/detections", response_model=VehicleDetections)
 async def latest_detections(state: StateDep, vehicle_id: str = VehicleId) -> VehicleDetections:
     """The vehicle's latest detections: its upload's answer, or the re-fusion of that frame
-    with a neighbour of its slot that came later (``revision`` > 0)."""
+    with a neighbour of its slot that came later (``revision`` > 0); while a newer frame is
+    still being answered, the previous frame's (their ``seq`` and ``t`` say which)."""
     entry = state.store.get(vehicle_id)
-    if entry is None or entry.detections is None:
+    latest = None if entry is None else entry.latest_detections()
+    if latest is None:
         raise HTTPException(404, f"no detections for vehicle {vehicle_id!r}")
-    return VehicleDetections(**entry.detections.model_dump(), revision=entry.revision)
+    result, revision = latest
+    return VehicleDetections(**result.model_dump(), revision=revision)

@@ -53,6 +53,21 @@ def test_latest_frame_per_vehicle_and_ttl(fleet: Fleet) -> None:
     assert store.stats().bytes == 0 and store.stats().vehicles == 0
 
 
+def test_a_new_frame_keeps_the_previous_detections_until_it_is_answered(fleet: Fleet) -> None:
+    store = MemoryStore(ttl=10.0, max_vehicles=4, max_bytes=10**9)
+    store.put(fleet.frame("car0", 0, 0.0), 100)
+    assert store.get("car0").latest_detections() is None  # type: ignore[union-attr]
+    assert store.set_detections("car0", _result("car0", 0))
+    assert store.set_detections("car0", _result("car0", 0))  # a re-fusion: revision 1
+    store.put(fleet.frame("car0", 1, 1.0), 100)  # not answered yet
+    entry = store.get("car0")
+    assert entry is not None and entry.detections is None
+    assert entry.latest_detections() == (_result("car0", 0), 1)
+    assert not store.set_detections("car0", _result("car0", 0))  # an old answer: not kept
+    assert store.set_detections("car0", _result("car0", 1))
+    assert store.get("car0").latest_detections() == (_result("car0", 1), 0)  # type: ignore[union-attr]
+
+
 def test_bounds_refuse_rather_than_evict_a_driving_vehicle(fleet: Fleet) -> None:
     frame = fleet.frame("car0", 0, 0.0)
     size = payload_bytes(frame.payload)
