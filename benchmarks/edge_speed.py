@@ -20,6 +20,7 @@ import torch
 
 from fcooper.codec import WireFrame, decode, encode
 from fcooper.edge import FusionSettings, fuse_and_detect
+from fcooper.frames import Frame
 from fcooper.lab.machine import benchmark_options, machine_info, run_benchmark, write_results
 from fcooper.model.weights import SHIPPED_WEIGHTS, LoadedWeights, load_detector
 from fcooper.sim import SimConfig, simulate_frames
@@ -40,9 +41,8 @@ OUT = Path(__file__).parent / "results" / "edge_speed"
 # -------------------------------------------------------------------------------------------
 
 
-def _bodies(loaded: LoadedWeights, config: SimConfig, kind: str, dtype: str) -> list[bytes]:
-    """The three vehicles' encoded uploads of ``kind``, the receiver's first."""
-    _, frames, _ = next(iter(simulate_frames(config)))
+def _bodies(loaded: LoadedWeights, frames: dict[str, Frame], kind: str, dtype: str) -> list[bytes]:
+    """The vehicles' encoded uploads of ``kind``, the receiver's (first id) first."""
     out = []
     for seq, vid in enumerate(sorted(frames)):
         frame = frames[vid]
@@ -88,8 +88,9 @@ def main() -> None:
     rows: list[dict[str, object]] = []
     with torch.inference_mode():
         for config in SCENES:
+            _, frames, _ = next(iter(simulate_frames(config)))  # once per scene
             for kind, dtype in VARIANTS:
-                bodies = _bodies(loaded, config, kind, dtype)
+                bodies = _bodies(loaded, frames, kind, dtype)
                 for threads in THREADS:
                     torch.set_num_threads(threads)
                     row: dict[str, object] = {

@@ -51,7 +51,7 @@ from fcooper.lab.samples import GroundTruth, Sample
 from fcooper.model import Detections, Detector
 from fcooper.model.weights import SHIPPED_WEIGHTS, load_detector
 from fcooper.reducers import channel_range, top_k
-from fcooper.vehicle import extract
+from fcooper.vehicle import Extraction, extract
 
 # --- configuration -------------------------------------------------------------------------
 WEIGHTS = SHIPPED_WEIGHTS
@@ -208,13 +208,18 @@ def _run_sample(
 
     record("single vehicle", coop.detect(receiver, [], "none"))
     own: dict[str, WireFrame] = {}  # the receiver's whole upload per kind (exact, f32)
+    # Variants that differ only in dtype share one extraction per neighbour.
+    extractions: dict[tuple[str, str, tuple[int, ...] | None, bool], Extraction] = {}
     for v in VARIANTS:
         channels = _channels(v, S, ranking)
         received = []
         for frame in sample.neighbours:
-            extraction = extract(
-                det, frame.points, v.kind, channels=channels, foreground=v.foreground
-            )
+            key = (frame.vehicle_id, v.kind, channels, v.foreground)
+            if key not in extractions:
+                extractions[key] = extract(
+                    det, frame.points, v.kind, channels=channels, foreground=v.foreground
+                )
+            extraction = extractions[key]
             wire_frame = WireFrame(
                 frame.vehicle_id, 0, frame.t, tuple(frame.pose), model_id, extraction.payload
             )
