@@ -51,7 +51,9 @@ def _build_state(settings: EdgeSettings, model: EdgeModel, metrics: EdgeMetrics)
         clock_window=settings.clock_window,
     )
     rate = RateLimiter(settings.rate_limit_hz, settings.rate_burst)
-    pool = InferencePool(settings.inference_workers, settings.queue_size)
+    pool = InferencePool(
+        settings.inference_workers, settings.queue_size, max_wait=settings.max_queue_wait
+    )
     pipeline = FramePipeline(settings, model, store, auth, rate, pool, metrics)
     metrics.store_max_bytes.set(settings.max_store_bytes)
     metrics.store_max_vehicles.set(settings.max_vehicles)

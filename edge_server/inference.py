@@ -17,6 +17,14 @@ the middle layers and the RPN was slower than running them one by one (B=2: midd
 CPU the convolutions are already compute-bound at batch 1 and the dense scatter grows with B.
 (The machine was shared with other jobs, load average 2-3: figures are indicative.)
 
+Saturation is also judged in time, not only in places: the pool keeps a moving average of
+what one job costs, and :meth:`InferencePool.check_backlog` refuses a new frame (503 with a
+Retry-After of the expected drain time) when the requests already admitted would keep it from
+a worker longer than ``max_wait`` seconds. On 2 cores one VFF fusion costs ~50-70 ms, so a slot
+of 10 vehicles uploading at once is ~0.6 s of work: the 9th-10th would otherwise be answered
+after the answer has stopped being useful (the vehicle's next frame is a second behind), and
+every later request would queue behind them. ``max_wait = 0`` leaves only ``queue_size``.
+
 A job whose caller went away (client disconnect) still runs to the end: torch cannot be
 interrupted mid-kernel, and the worker's count stays right.
 """
@@ -36,6 +44,7 @@ from edge_server.errors import SaturatedError
 __all__ = ["InferencePool"]
 
 T = TypeVar("T")
+_SMOOTHING = 0.2  # weight of the newest job in the moving average of a job's run time
 # A background job: called when a worker is free, it returns the job to run (None: nothing to
 # do any more); the outcome (result and seconds queued, or the exception) goes to ``Done``.
 Start = Callable[[], Callable[[], Any] | None]
@@ -45,10 +54,14 @@ Done = Callable[[tuple[Any, float] | BaseException], None]
 class InferencePool:
     """``workers`` threads, ``queue_size`` waiting jobs at most; used from the event loop."""
 
-    def __init__(self, workers: int, queue_size: int, retry_after: float = 1.0) -> None:
+    def __init__(
+        self, workers: int, queue_size: int, retry_after: float = 1.0, max_wait: float = 0.0
+    ) -> None:
         self.workers = workers
         self.queue_size = queue_size
+        self.max_wait = max_wait
         self._retry_after = retry_after
+        self.job_seconds: float | None = None  # moving average of one job's run time
         self._executor = ThreadPoolExecutor(workers, thread_name_prefix="fcooper-infer")
         self._pending = 0  # submitted and not finished (running + waiting)
         self._background: OrderedDict[str, tuple[Start, Done]] = OrderedDict()
@@ -68,6 +81,24 @@ class InferencePool:
             raise SaturatedError(
                 f"inference queue full ({self.queue_size} waiting, {self.workers} running)",
                 self._retry_after,
+            )
+
+    def expected_wait(self, ahead: int) -> float:
+        """Seconds a job would wait for a worker behind ``ahead`` jobs (running or to come),
+        from the moving average of a job's run time (0 before the first job)."""
+        if self.job_seconds is None:
+            return 0.0
+        return max(0, ahead - self.workers + 1) * self.job_seconds / self.workers
+
+    def check_backlog(self, ahead: int) -> None:
+        """Raise :class:`SaturatedError` if a job behind ``ahead`` others would wait more than
+        ``max_wait`` seconds (never when ``max_wait`` is 0)."""
+        wait = self.expected_wait(ahead)
+        if self.max_wait > 0 and wait > self.max_wait:
+            raise SaturatedError(
+                f"{ahead} frames ahead: about {wait:.2f} s before a worker is free "
+                f"(max {self.max_wait:g} s)",
+                wait,
             )
 
     async def run(self, job: Callable[[], T]) -> tuple[T, float]:
@@ -96,7 +127,10 @@ class InferencePool:
 
         def timed() -> T:
             started.append(time.perf_counter())
-            return job()
+            try:
+                return job()
+            finally:
+                self._record(time.perf_counter() - started[0])
 
         self._pending += 1
         future = asyncio.get_running_loop().run_in_executor(self._executor, timed)
@@ -104,6 +138,11 @@ class InferencePool:
         # shield: a cancelled caller leaves the job (and the count in _done) to finish.
         result = await asyncio.shield(future)
         return result, started[0] - submitted
+
+    def _record(self, seconds: float) -> None:
+        # From a worker thread: one float assignment, atomic under the GIL.
+        average = self.job_seconds
+        self.job_seconds = seconds if average is None else average + _SMOOTHING * (seconds - average)
 
     def _done(self, _: object) -> None:
         self._pending -= 1

@@ -152,11 +152,14 @@ class FramePipeline:
 
     @asynccontextmanager
     async def admit(self, claim: Claim) -> AsyncIterator[None]:
-        """Hold one of ``max_in_flight`` places, refusing at once (before the body is read)
-        when none is free, the inference queue is full or the vehicle has no rate token."""
+        """Hold one of ``max_in_flight`` places, refusing at once (before the body is read, so
+        the frame may be sent again) when none is free, the inference queue is full, the
+        requests already in flight are more fusions than ``max_queue_wait`` seconds of work,
+        or the vehicle has no rate token."""
         if self.in_flight >= self.settings.max_in_flight:
             raise SaturatedError(f"{self.in_flight} requests in flight", 1.0)
         self.pool.check()
+        self.pool.check_backlog(self.in_flight)  # each admitted request will need a fusion
         self.rate.check(claim.vehicle_id)
         self.in_flight += 1
         try:
@@ -257,6 +260,12 @@ class FramePipeline:
         detections lack, and the entry may still be re-fused. No detections yet: its own
         request is still in flight and will see the candidates itself."""
         if entry.detections is None or entry.revision >= self.settings.max_refusions:
+            return False
+        # On the event loop for every stored vehicle at each upload: the capture time first,
+        # which rules out all but the upload's own slot before any geometry is looked at.
+        t, skew = entry.frame.t, self.fusion.max_skew
+        candidates = [c for c in candidates if abs(c.t - t) <= skew]
+        if not candidates:
             return False
         detector, model = self.model.loaded.detector, self.model.model_id
         now = fusable(detector, entry.frame, candidates, self.fusion, model)

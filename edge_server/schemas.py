@@ -140,5 +140,5 @@ class Info(BaseModel):
     store: StoreInfo
     auth: AuthInfo
     slots: SlotInfo
-    inference: dict[str, int]
+    inference: dict[str, float]
     rate_limit: dict[str, float]

@@ -96,6 +96,11 @@ class EdgeSettings(BaseSettings):
     decode_workers: PositiveInt = Field(default=2, description="Threads that decode frames.")
     inference_workers: PositiveInt = Field(default=1, description="Threads that fuse, detect.")
     queue_size: int = Field(default=32, ge=0, description="Fusions that may wait; then 503.")
+    max_queue_wait: float = Field(
+        default=0.5,
+        ge=0,
+        description="Refuse a frame (503) that would wait longer (s) for a fusion (0: no bound).",
+    )
     # 1: on 2 cores, one torch thread served as many VFF fusions/s as two (18.6 vs 14.8 in
     # slot bursts of 12) at a lower latency, and left the other core to HTTP and decoding.
     torch_threads: PositiveInt | None = Field(default=1, description="torch CPU threads.")

@@ -106,3 +106,54 @@ async def test_saturation_answers_503_quickly_not_timeouts(
             assert elapsed < 0.3 and response.headers["Retry-After"] == "1"
             assert response.json()["error"] == "saturated"
     assert health.status_code == 200 and health_time < 0.2
+
+
+async def test_the_backlog_in_time_refuses_what_would_wait_too_long() -> None:
+    pool = InferencePool(workers=1, queue_size=32, max_wait=0.25)
+    pool.check_backlog(100)  # nothing measured yet: only places bound the queue
+    await pool.run(lambda: time.sleep(0.1))
+    assert pool.job_seconds is not None and 0.09 < pool.job_seconds < 0.5
+    pool.job_seconds = 0.1  # what the next checks assume, whatever this machine took
+    pool.check_backlog(0)  # a worker is free
+    pool.check_backlog(2)  # two jobs before it: 0.2 s
+    with pytest.raises(SaturatedError) as info:
+        pool.check_backlog(3)  # 0.3 s: over 0.25
+    assert info.value.retry_after == pytest.approx(0.3)
+    assert "3 frames ahead" in str(info.value) and "0.25" in str(info.value)
+    unbounded = InferencePool(workers=2, queue_size=32, max_wait=0.0)
+    unbounded.job_seconds = 10.0
+    unbounded.check_backlog(50)
+    assert unbounded.expected_wait(3) == pytest.approx(10.0)  # 2 workers: 2 of 3 start now
+    pool.shutdown()
+    unbounded.shutdown()
+
+
+async def test_a_backlog_longer_than_max_queue_wait_answers_503_before_reading(
+    edge: EdgeFactory, fleet: Fleet, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import edge_server.pipeline
+
+    real = edge_server.pipeline.fuse_and_detect
+
+    def slow(*args: Any, **kwargs: Any) -> Any:
+        time.sleep(0.3)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(edge_server.pipeline, "fuse_and_detect", slow)
+    async with edge(queue_size=32, max_queue_wait=0.6) as client:
+        first = await client.post("/v1/frames", **fleet.upload("car0", 0, 0.0))
+        assert first.status_code == 200  # now one fusion is known to cost ~0.3 s
+        uploads = [fleet.upload("car0", 1, 1.0)]
+        uploads += [fleet.upload(vid, 0, 1.0) for vid in ("car1", "car2", "car3")]
+        results = await asyncio.gather(*(client.post("/v1/frames", **u) for u in uploads))
+        refused = [r for r in results if r.status_code == 503]
+        # 0 and 1 fusions ahead: 0 and 0.3-0.6 s of waiting; 2 and 3 ahead: over 0.6 s
+        assert sorted(r.status_code for r in results) == [200, 200, 503, 503]
+        for response in refused:
+            assert response.json()["error"] == "saturated"
+            assert "frames ahead" in response.json()["detail"]
+            assert int(response.headers["Retry-After"]) >= 1
+        # refused before the body was read: the same signed frame is taken once there is room
+        again = refused[0].request
+        retry = await client.post("/v1/frames", content=again.content, headers=again.headers)
+        assert retry.status_code == 200, retry.text
