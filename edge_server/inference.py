@@ -44,7 +44,7 @@ from edge_server.errors import SaturatedError
 __all__ = ["InferencePool"]
 
 T = TypeVar("T")
-_SMOOTHING = 0.2  # weight of the newest job in the moving average of a job's run time
+_SMOOTH = 0.2  # weight of the newest job in the moving average of a job's run time
 # A background job: called when a worker is free, it returns the job to run (None: nothing to
 # do any more); the outcome (result and seconds queued, or the exception) goes to ``Done``.
 Start = Callable[[], Callable[[], Any] | None]
@@ -142,7 +142,7 @@ class InferencePool:
     def _record(self, seconds: float) -> None:
         # From a worker thread: one float assignment, atomic under the GIL.
         average = self.job_seconds
-        self.job_seconds = seconds if average is None else average + _SMOOTHING * (seconds - average)
+        self.job_seconds = seconds if average is None else average + _SMOOTH * (seconds - average)
 
     def _done(self, _: object) -> None:
         self._pending -= 1

@@ -41,8 +41,9 @@ class MemoryBudget:
     decoding: ``decode_workers`` x (the inflated map + msgpack's copies of its bins + the
               decoded arrays, twice for the conversions that pass through a copy);
     store:    ``max_store_bytes`` of decoded frames;
-    fusion:   ``inference_workers`` x ``max_vehicles`` dense maps of the detector's grid (every
-              neighbour's features placed in the receiver's grid, twice for SFF's enlarged one).
+    fusion:   ``inference_workers`` x (1 + ``max_neighbours``) dense maps of the detector's grid
+              (the receiver's and every fused neighbour's features in the receiver's grid,
+              twice for the copies fusion makes); at most ``max_vehicles`` take part.
     """
 
     bodies: int
@@ -125,11 +126,12 @@ def memory_budget(
     decoded = _decoded_bytes(config, settings.max_points)
     per_decode = 2 * limits.max_decompressed_bytes + 2 * decoded
     dense = _F32 * max(nx * ny * nz * config.voxel_channels, nx * ny * config.spatial_channels)
+    fused = min(settings.max_vehicles, 1 + settings.max_neighbours)
     return MemoryBudget(
         bodies=settings.max_in_flight * limits.max_compressed_bytes,
         decoding=settings.decode_workers * per_decode,
         store=settings.max_store_bytes,
-        fusion=settings.inference_workers * settings.max_vehicles * 2 * dense,
+        fusion=settings.inference_workers * fused * 2 * dense,
         budget=settings.memory_budget_bytes,
     )
 

@@ -82,7 +82,13 @@ class Upload:
 
 
 def fusion_settings(settings: EdgeSettings) -> FusionSettings:
-    return FusionSettings(settings.tol, settings.comm_range, settings.max_skew, settings.pose_gate)
+    return FusionSettings(
+        settings.tol,
+        settings.comm_range,
+        settings.max_skew,
+        settings.pose_gate,
+        settings.max_neighbours,
+    )
 
 
 def _elements(frame: WireFrame) -> int:

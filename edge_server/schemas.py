@@ -126,6 +126,7 @@ class SlotInfo(BaseModel):
     tol_m: float
     pose_gate: list[float] | None
     max_refusions: int
+    max_neighbours: int
 
 
 class Info(BaseModel):

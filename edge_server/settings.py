@@ -71,6 +71,9 @@ class EdgeSettings(BaseSettings):
     pose_gate: Annotated[tuple[float, float] | None, NoDecode] = Field(
         default=None, description="'M,DEG': do not fuse a frame reporting a worse pose sigma."
     )
+    max_neighbours: int = Field(
+        default=8, ge=0, description="Fuse at most this many neighbours, the nearest."
+    )
     slot_wait: float = Field(
         default=0.1, ge=0, le=10, description="Deadline (s) to wait for a slot's neighbours."
     )

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import asyncio
 from collections.abc import Callable, Sequence
+from dataclasses import replace
 
 from fcooper.codec import WireFrame
 from fcooper.edge import FusionSettings, select_neighbours
@@ -32,12 +33,21 @@ def missing_neighbours(
     settings: FusionSettings,
     model: str,
 ) -> list[str]:
-    """Ids of the neighbours expected in ``receiver``'s slot whose frame has not come yet."""
+    """Ids of the neighbours expected in ``receiver``'s slot whose frame has not come yet:
+    those that only the capture time keeps out, and (with ``max_neighbours``) only if they
+    would be among the nearest fused once arrived."""
     _, skipped = select_neighbours(detector, receiver, others, settings, model)
     times = {f.vehicle_id: f.t for f in others}
-    return [
+    late = [
         s.vehicle_id for s in skipped if s.reason == "skew" and times[s.vehicle_id] < receiver.t
     ]
+    if not late or settings.max_neighbours is None:
+        return late
+    # Which would be fused were they here: select again as if they had come for this slot.
+    waited = set(late)
+    arrived = [replace(f, t=receiver.t) if f.vehicle_id in waited else f for f in others]
+    kept, _ = select_neighbours(detector, receiver, arrived, settings, model)
+    return [f.vehicle_id for f in kept if f.vehicle_id in waited]
 
 
 def fusable(

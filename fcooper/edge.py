@@ -15,7 +15,9 @@ receiver's, and why each of the others is not (:data:`SKIP_REASONS`):
   0.2-0.5 m or 0.5-1 degree fusion scores below the single vehicle: robustness.md); a frame
   that reports no sigma passes;
 - ``range``: farther than ``comm_range`` from the receiver (reported poses);
-- ``skew``: captured more than ``max_skew`` seconds from the receiver.
+- ``skew``: captured more than ``max_skew`` seconds from the receiver;
+- ``limit``: fusable, but farther than the ``max_neighbours`` nearest that are (memory and
+  time per fusion grow with the neighbours fused; on a busy road an edge bounds them).
 
 :func:`fuse_and_detect` checks the receiver's frame and every neighbour's it fuses (finite pose
 and values, the same model) before any fusion, fuses, finishes detection one timed stage at a
@@ -63,7 +65,7 @@ __all__ = [
     "select_neighbours",
 ]
 
-SKIP_REASONS = ("own_id", "kind", "model", "pose_gate", "range", "skew")
+SKIP_REASONS = ("own_id", "kind", "model", "pose_gate", "range", "skew", "limit")
 # The fusion each payload kind gets (paper §3: VFF, SFF; baselines raw and late).
 MODES = {"voxel": "vff", "spatial": "sff", "points": "raw", "boxes": "late"}
 
@@ -79,17 +81,21 @@ class FusionSettings:
     max_skew:   neighbours captured more than this many seconds apart are not fused.
     pose_gate:  (metres, degrees) or None: a neighbour is not fused when its reported pose
                 sigma or the receiver's exceeds either.
+    max_neighbours: fuse at most this many (the nearest, reported poses); None: all.
     """
 
     tol: float = 0.1
     comm_range: float = 100.0
     max_skew: float = 0.05
     pose_gate: tuple[float, float] | None = None
+    max_neighbours: int | None = None
 
     def __post_init__(self) -> None:
         values = (self.tol, self.comm_range, self.max_skew, *(self.pose_gate or ()))
         if not all(math.isfinite(v) and v >= 0 for v in values):
             raise ConfigError(f"fusion settings must be finite and >= 0, got {self}")
+        if self.max_neighbours is not None and self.max_neighbours < 0:
+            raise ConfigError(f"max_neighbours must be >= 0 or None, got {self.max_neighbours}")
 
 
 @dataclass(frozen=True)
@@ -186,7 +192,8 @@ def select_neighbours(
     model: str | None = None,
 ) -> tuple[list[WireFrame], list[Skipped]]:
     """The frames of ``others`` that may be fused into ``receiver``'s, in the order given, and
-    every other one with its reason (the first that applies, in :data:`SKIP_REASONS` order)."""
+    every other one with its reason (the first that applies, in :data:`SKIP_REASONS` order;
+    ``limit`` last, over the fusable ones: all but the ``max_neighbours`` nearest)."""
     kept: list[WireFrame] = []
     skipped: list[Skipped] = []
     receiver_trusted = _pose_trusted(receiver, settings.pose_gate)
@@ -196,7 +203,23 @@ def select_neighbours(
             kept.append(frame)
         else:
             skipped.append(Skipped(frame.vehicle_id, reason, detail))
+    limit = settings.max_neighbours
+    if limit is not None and len(kept) > limit:
+        nearest = sorted(kept, key=lambda f: _distance(receiver, f))  # stable: ties keep order
+        dropped = {id(f) for f in nearest[limit:]}
+        for frame in nearest[limit:]:
+            detail = (
+                f"{_distance(receiver, frame):.1f} m away; the {limit} nearest of "
+                f"{len(kept)} fusable are fused"
+            )
+            skipped.append(Skipped(frame.vehicle_id, "limit", detail))
+        kept = [f for f in kept if id(f) not in dropped]
     return kept, skipped
+
+
+def _distance(receiver: WireFrame, frame: WireFrame) -> float:
+    """Metres between the two reported positions in the ground plane."""
+    return math.hypot(frame.pose[0] - receiver.pose[0], frame.pose[1] - receiver.pose[1])
 
 
 def _skip_reason(
@@ -220,7 +243,7 @@ def _skip_reason(
         return "pose_gate", f"the receiver's pose sigma {receiver.pose_sigma} exceeds {gate}"
     if not _pose_trusted(frame, gate):
         return "pose_gate", f"pose sigma {frame.pose_sigma} exceeds {gate}"
-    distance = math.hypot(frame.pose[0] - receiver.pose[0], frame.pose[1] - receiver.pose[1])
+    distance = _distance(receiver, frame)
     if distance > settings.comm_range:
         return "range", f"{distance:.1f} m away, range {settings.comm_range:g} m"
     skew = abs(frame.t - receiver.t)

@@ -74,6 +74,7 @@ async def info(state: StateDep) -> Info:
             tol_m=s.tol,
             pose_gate=None if s.pose_gate is None else list(s.pose_gate),
             max_refusions=s.max_refusions,
+            max_neighbours=s.max_neighbours,
         ),
         inference={
             "workers": s.inference_workers,

@@ -9,6 +9,7 @@ from dataclasses import replace
 import pytest
 
 from edge_server.slots import SlotBoard, fusable, missing_neighbours
+from fcooper.codec import WireFrame
 from fcooper.edge import FusionSettings
 
 from .conftest import Fleet
@@ -27,6 +28,24 @@ def test_expected_neighbours(fleet: Fleet) -> None:
     settings = FusionSettings(max_skew=0.05)
     assert missing_neighbours(det, me, others, settings, model) == ["car1"]
     assert fusable(det, me, others, settings, model) == {"car2"}
+
+
+def test_only_neighbours_that_would_be_fused_are_waited_for(fleet: Fleet) -> None:
+    det, model = fleet.loaded.detector, fleet.loaded.model_id
+    me = fleet.frame("car0", 1, 1.0)
+
+    def at(vid: str, x: float, t: float) -> WireFrame:
+        return replace(fleet.frame(vid, 0, t), pose=(x, 0, 0, 0, 0, 0))
+
+    others = [at("near-late", 5.0, 0.0), at("here", 10.0, 1.0), at("far-late", 40.0, 0.0)]
+    two = FusionSettings(max_skew=0.05, max_neighbours=2)
+    assert missing_neighbours(det, me, others, two, model) == ["near-late"]  # far-late: 3rd
+    assert missing_neighbours(det, me, others, FusionSettings(max_skew=0.05), model) == [
+        "near-late",
+        "far-late",
+    ]
+    one = FusionSettings(max_skew=0.05, max_neighbours=1)
+    assert missing_neighbours(det, me, others, one, model) == ["near-late"]  # nearer than "here"
 
 
 @pytest.mark.asyncio

@@ -10,7 +10,7 @@ import torch
 
 from fcooper.codec import SpatialPayload, VoxelPayload, WireFrame
 from fcooper.edge import FusionSettings, fuse_and_detect, select_neighbours
-from fcooper.errors import InputError, ModelMismatchError
+from fcooper.errors import ConfigError, InputError, ModelMismatchError
 from fcooper.geometry import bev_iou, invert, pose_to_matrix, transform_boxes
 from fcooper.model import Detector, get_preset
 from fcooper.model.weights import SHIPPED_WEIGHTS, load_detector
@@ -104,6 +104,20 @@ def test_every_skip_has_its_reason(det: Detector) -> None:
     # The result says the same.
     result = fuse_and_detect(det, me, others, settings, model=MODEL)
     assert result.fused == ("ok", "unreported") and len(result.skipped) == 6
+
+
+def test_max_neighbours_keeps_the_nearest_in_the_given_order(det: Detector) -> None:
+    me = _upload(det, "car0")
+    others = [_upload(det, f"car{k}", x=float(x)) for k, x in ((1, 30), (2, 5), (3, 60), (4, 12))]
+    kept, skipped = select_neighbours(det, me, others, FusionSettings(max_neighbours=2), MODEL)
+    assert [f.vehicle_id for f in kept] == ["car2", "car4"]
+    assert [(s.vehicle_id, s.reason) for s in skipped] == [("car1", "limit"), ("car3", "limit")]
+    assert "30.0 m away" in skipped[0].detail and "2 nearest of 4" in skipped[0].detail
+    kept, skipped = select_neighbours(det, me, others, FusionSettings(max_neighbours=0), MODEL)
+    assert kept == [] and len(skipped) == 4
+    assert len(select_neighbours(det, me, others, FusionSettings(), MODEL)[0]) == 4
+    with pytest.raises(ConfigError, match="max_neighbours"):
+        FusionSettings(max_neighbours=-1)
 
 
 def test_another_model_grid_or_channel_count_is_refused(det: Detector) -> None:
