@@ -4,8 +4,12 @@ torch runs in a small pool of threads (``inference_workers``; torch releases the
 kernels) so the event loop keeps answering ``/healthz`` and reading uploads while a fusion
 runs. At most ``queue_size`` jobs wait for a worker; one more is refused at once with
 :class:`~edge_server.errors.SaturatedError` (503 + Retry-After) instead of letting every
-vehicle's latency grow without bound. Background jobs (re-fusions for late neighbours) only
-start when a worker is free and nobody waits, so they never refuse a vehicle's own upload.
+vehicle's latency grow without bound. Background jobs (re-fusions for late neighbours) run on
+one spare thread of their own, one at a time, and only start when no upload waits for a
+worker: they never take a vehicle's place, and an upload that comes while one runs does not
+queue behind it (measured with uploads spread over the second, 3 vehicles: 50 re-fusions for
+60 answers, and on the shared worker they put up to one fusion, ~70 ms, of queueing in front of
+a third of the answers).
 
 Why one worker (the default), measured on the 2-core CPU machine with lite VFF fusions of 2
 neighbours in bursts of 12 (one capture slot), median of 4 bursts: 1 worker x 1 torch thread
@@ -36,7 +40,6 @@ import time
 from collections import OrderedDict
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
-from functools import partial
 from typing import Any, TypeVar
 
 from edge_server.errors import SaturatedError
@@ -63,8 +66,12 @@ class InferencePool:
         self._retry_after = retry_after
         self.job_seconds: float | None = None  # moving average of one job's run time
         self._executor = ThreadPoolExecutor(workers, thread_name_prefix="fcooper-infer")
+        self._spare = ThreadPoolExecutor(1, thread_name_prefix="fcooper-refuse")
+        self._spare_busy = False
+        self._spare_task: asyncio.Future[None] | None = None  # held: the loop keeps weak refs
         self._pending = 0  # submitted and not finished (running + waiting)
-        self._background: OrderedDict[str, tuple[Start, Done]] = OrderedDict()
+        # key -> (start, done, when first asked for)
+        self._background: OrderedDict[str, tuple[Start, Done, float]] = OrderedDict()
 
     @property
     def depth(self) -> int:
@@ -107,19 +114,35 @@ class InferencePool:
         return await self._submit(job)
 
     def background(self, key: str, start: Start, done: Done) -> None:
-        """Run a job when a worker is idle and nobody waits, once per ``key`` however often it
-        is asked for before it starts (so at most one entry per key is ever queued)."""
-        self._background[key] = (start, done)
-        self._background.move_to_end(key)
+        """Run a job on the spare thread when it is free and no upload waits for a worker,
+        once per ``key`` however often it is asked for before it starts (so at most one entry
+        per key is ever queued)."""
+        asked = self._background.pop(key, (None, None, time.perf_counter()))[2]
+        self._background[key] = (start, done, asked)
         self._kick()
 
     def _kick(self) -> None:
-        while self._background and self._pending < self.workers:
-            _, (start, done) = self._background.popitem(last=False)
+        while self._background and not self._spare_busy and self.depth == 0:
+            _, (start, done, asked) = self._background.popitem(last=False)
             job = start()
             if job is not None:
-                task = asyncio.ensure_future(self._submit(job))
-                task.add_done_callback(partial(_deliver, done))
+                self._spare_busy = True
+                self._spare_task = asyncio.ensure_future(self._spare_run(job, asked, done))
+
+    async def _spare_run(self, job: Callable[[], Any], asked: float, done: Done) -> None:
+        """``job`` on the spare thread; ``done`` gets its result and the seconds since it was
+        asked for (or the exception) before the next background job may start, so that one
+        sees what this one left."""
+        waited = time.perf_counter() - asked
+        try:
+            result = await asyncio.get_running_loop().run_in_executor(self._spare, job)
+        except Exception as exc:
+            done(exc)
+        else:
+            done((result, waited))
+        finally:
+            self._spare_busy = False
+            self._kick()
 
     async def _submit(self, job: Callable[[], T]) -> tuple[T, float]:
         submitted = time.perf_counter()
@@ -151,10 +174,4 @@ class InferencePool:
     def shutdown(self) -> None:
         self._background.clear()
         self._executor.shutdown(wait=True, cancel_futures=True)
-
-
-def _deliver(done: Done, task: asyncio.Future[tuple[Any, float]]) -> None:
-    if task.cancelled():
-        return
-    error = task.exception()
-    done(error if error is not None else task.result())
+        self._spare.shutdown(wait=True, cancel_futures=True)

@@ -41,9 +41,10 @@ class MemoryBudget:
     decoding: ``decode_workers`` x (the inflated map + msgpack's copies of its bins + the
               decoded arrays, twice for the conversions that pass through a copy);
     store:    ``max_store_bytes`` of decoded frames;
-    fusion:   ``inference_workers`` x (1 + ``max_neighbours``) dense maps of the detector's grid
-              (the receiver's and every fused neighbour's features in the receiver's grid,
-              twice for the copies fusion makes); at most ``max_vehicles`` take part.
+    fusion:   (``inference_workers`` + the re-fusion thread) x (1 + ``max_neighbours``) dense
+              maps of the detector's grid (the receiver's and every fused neighbour's features
+              in the receiver's grid, twice for the copies fusion makes; at most
+              ``max_vehicles`` take part).
     """
 
     bodies: int
@@ -131,7 +132,7 @@ def memory_budget(
         bodies=settings.max_in_flight * limits.max_compressed_bytes,
         decoding=settings.decode_workers * per_decode,
         store=settings.max_store_bytes,
-        fusion=settings.inference_workers * fused * 2 * dense,
+        fusion=(settings.inference_workers + 1) * fused * 2 * dense,
         budget=settings.memory_budget_bytes,
     )
 

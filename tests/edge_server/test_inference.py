@@ -48,29 +48,37 @@ async def test_a_full_queue_refuses_at_once() -> None:
     pool.shutdown()
 
 
-async def test_background_jobs_wait_for_an_idle_worker_once_per_key() -> None:
+async def test_background_jobs_yield_to_waiting_uploads_run_once_per_key_and_never_block() -> None:
     pool = InferencePool(workers=1, queue_size=4)
-    gate = threading.Event()
+    gate, spare_gate = threading.Event(), threading.Event()
     done: list[Any] = []
     started: list[str] = []
 
     def start(name: str) -> Any:
         started.append(name)
-        return lambda: name
+        return lambda: spare_gate.wait(5) and name
 
     busy = asyncio.ensure_future(pool.run(lambda: gate.wait(5)))
+    waiting = asyncio.ensure_future(pool.run(lambda: "fresh"))
     await asyncio.sleep(0.05)
-    for _ in range(3):  # asked three times while the worker is busy: queued once
+    assert pool.depth == 1  # an upload waits for the worker: background jobs hold back
+    for _ in range(3):  # asked three times meanwhile: queued once
         pool.background("car0", lambda: start("car0"), done.append)
     pool.background("car1", lambda: None, done.append)  # nothing to do by the time it starts
     assert started == []
     gate.set()
-    await busy
+    await busy, await waiting
+    await asyncio.sleep(0.05)
+    assert started == ["car0"]  # on the spare thread now, still running
+    begin = time.perf_counter()
+    value, queued = await pool.run(lambda: "after")  # does not queue behind the re-fusion
+    assert value == "after" and queued < 0.05 and time.perf_counter() - begin < 0.5
+    spare_gate.set()
     for _ in range(20):
         if done:
             break
         await asyncio.sleep(0.02)
-    assert started == ["car0"] and [result for result, _ in done] == ["car0"]
+    assert [result for result, _ in done] == ["car0"] and 0 <= done[0][1] < 1
     pool.shutdown()
 
 
