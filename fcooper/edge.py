@@ -248,7 +248,9 @@ def _skip_reason(
         return "range", f"{distance:.1f} m away, range {settings.comm_range:g} m"
     skew = abs(frame.t - receiver.t)
     if skew > settings.max_skew:
-        return "skew", f"captured {skew * 1e3:.0f} ms apart, limit {settings.max_skew * 1e3:.0f} ms"
+        when = "before" if frame.t < receiver.t else "after"
+        limit = settings.max_skew * 1e3
+        return "skew", f"captured {skew * 1e3:.0f} ms {when} the receiver, limit {limit:.0f} ms"
     return None, ""
 
 

@@ -97,7 +97,7 @@ def test_every_skip_has_its_reason(det: Detector) -> None:
         ("far", "range"),
         ("old", "skew"),
     ]
-    assert "150.0 m" in skipped[4].detail and "500 ms" in skipped[5].detail
+    assert "150.0 m" in skipped[4].detail and "500 ms before" in skipped[5].detail
     lost = replace(me, pose_sigma=(2.0, 0.0))  # the receiver's own pose is not trusted
     kept, skipped = select_neighbours(det, lost, others[6:], settings, MODEL)
     assert kept == [] and {s.reason for s in skipped} == {"pose_gate"}
