@@ -17,8 +17,9 @@ The steps of :meth:`FramePipeline.handle`, each timed where it costs:
 
 Re-fusion (a neighbour of the slot came after the receiver was answered): the receiver is
 queued once (a dict keyed by vehicle, so at most ``max_vehicles`` wait), runs on the pool's
-spare thread when no upload waits for a worker, and at most ``max_refusions`` times per frame; its stored detections
-(``GET /v1/vehicles/{id}/detections``) then carry the neighbour, with ``revision`` counting up.
+spare thread when no upload waits for a worker, and at most ``max_refusions`` times per frame;
+its stored detections (``GET /v1/vehicles/{id}/detections``) then carry the neighbour, with
+``revision`` counting up.
 """
 
 from __future__ import annotations
