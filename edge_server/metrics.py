@@ -4,8 +4,9 @@ Each app has its own :class:`~prometheus_client.CollectorRegistry`, so several a
 process (the tests) without clashing. Series labelled by vehicle are removed when the store
 evicts the vehicle: their number stays bounded by ``max_vehicles`` however many ids come and go.
 
-- ``fcooper_stage_seconds{stage}``: decode, slot_wait, queue, fuse, middle, rpn, nms, refine
-  (voxelize, vfe for raw fusion) and total, per frame served;
+- ``fcooper_stage_seconds{stage}``: receive (the body over the network), decode, slot_wait,
+  queue, fuse, middle, rpn, nms, refine (voxelize, vfe for raw fusion) and total, per frame
+  served;
 - ``fcooper_wire_bytes_total`` / ``fcooper_decompressed_bytes_total{kind, vehicle}`` and
   ``fcooper_frame_wire_bytes{kind}``: payload sizes on the wire and inflated;
 - ``fcooper_frame_elements{kind}``: voxels, BEV cells, points or boxes per frame;

@@ -1,6 +1,7 @@
 """One upload, from verified bytes to the fused boxes, and the re-fusions it triggers.
 
-The steps of :meth:`FramePipeline.handle`, each timed where it costs:
+The steps of :meth:`FramePipeline.handle`, each timed where it costs (``receive``, before
+them, is the body coming in over the network: on a radio link, most of the uplink):
 
 1. the signature over the body (off the event loop: SHA-256 of the body), then the clock
    window, replay and rate checks (:mod:`edge_server.auth`, :mod:`edge_server.ratelimit`);
@@ -73,13 +74,15 @@ _DECIMALS = 4
 class Upload:
     """One request as the router read it, nothing verified yet but the key's enrolment: the
     claim from its headers, the sender's key (None when unsigned), the body as received, its
-    compression and when the request began (``time.perf_counter``)."""
+    compression, when the request began and when its body was in (``time.perf_counter``:
+    between the two the body came over the network, radio included)."""
 
     claim: Claim
     key: Ed25519PublicKey | None
     body: bytes
     compression: str
     started: float
+    received: float
 
 
 def fusion_settings(settings: EdgeSettings) -> FusionSettings:
@@ -187,7 +190,7 @@ class FramePipeline:
         # a vehicle's tokens; the seq is used up only when the frame gets one.
         self.rate.take(claim.vehicle_id)
         self.auth.commit(claim)
-        seconds: dict[str, float] = {}
+        seconds = {"receive": upload.received - upload.started}
         start = time.perf_counter()
         frame = await loop.run_in_executor(
             self._decoder, decode, upload.body, upload.compression, self.model.limits

@@ -51,8 +51,9 @@ class FrameResult(BaseModel):
     fused: list[str] = Field(description="Neighbours fused in.")
     skipped: list[SkippedNeighbour]
     times_ms: dict[str, float] = Field(
-        description="Milliseconds per stage that ran: decode, slot_wait, queue, fuse, middle, "
-        "rpn, nms, refine (voxelize, vfe for raw fusion), total."
+        description="Milliseconds per stage that ran: receive (the body, from the request's "
+        "start), decode, slot_wait, queue, fuse, middle, rpn, nms, refine (voxelize, vfe for "
+        "raw fusion), total (from the request's start, receive included)."
     )
 
 

@@ -16,7 +16,7 @@ from __future__ import annotations
 import sys
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 from rich.console import Console
@@ -32,7 +32,8 @@ app = typer.Typer(
     name="fcooper",
     help="F-Cooper: feature-level cooperative perception of connected vehicles' LiDAR. "
     "Simulate multi-vehicle scenes and inspect them, train the detector, evaluate single-vehicle "
-    "and fused detection (none, vff, sff, raw, late) and rank the channels SFF sends.",
+    "and fused detection (none, vff, sff, raw, late), rank the channels SFF sends, and run the "
+    "whole system (edge, link, fleet) as a demo.",
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
@@ -397,6 +398,99 @@ def rank_channels_command(
     console.print(
         f"most important channels: {order[:16]} ... (written to the manifest of {weights})"
     )
+
+
+@app.command()
+def demo(
+    out: Annotated[
+        Path, typer.Option("--out", "-o", help="Where the scene, report, logs and picture go.")
+    ] = Path("fcooper-demo"),
+    frames: Annotated[int, typer.Option(help="Captures per vehicle (1 Hz).")] = 5,
+    mode: Annotated[str, typer.Option(help="vff | sff | raw | late.")] = "vff",
+    link: Annotated[
+        str, typer.Option(help="netem preset between the fleet and the edge (ideal: none).")
+    ] = "dsrc-6",
+) -> None:
+    """The whole system on this machine: edge, DSRC link and a 3-car fleet as processes."""
+    from fcooper.lab.demo import DemoConfig, run_demo
+
+    config = DemoConfig(out=out, frames=frames, mode=mode, link=link)
+    try:
+        result = run_demo(config, say=lambda line: err_console.print(Text(line), highlight=False))
+    except KeyboardInterrupt:  # typer would exit 130 without a word
+        err_console.print("interrupted: every process the demo started is stopped")
+        raise typer.Exit(130) from None
+    for renderable in _demo_tables(result.report, f"{link} ({result.link_via})"):
+        console.print(renderable)
+    console.print(
+        f"link via {result.link_via}; BEV picture: {result.bev_path}; report: "
+        f"{result.report_path}; {result.seconds:.0f} s in all",
+        highlight=False,
+    )
+
+
+def _demo_tables(report: dict[str, Any], link: str) -> list[Any]:
+    """Per vehicle alone vs fused, and the stage timing, from the client's JSON report."""
+    summary, acc = report["summary"], report.get("accuracy") or {}
+    found = acc.get("found", {})
+    cars = Table(title=f"{report['options']['mode']} over {link}: each car alone vs fused")
+    for col in ("vehicle", "frames", "boxes alone", "boxes fused", "cars found alone", "fused",
+                "of", "bytes/frame"):  # fmt: skip
+        cars.add_column(col, justify="left" if col == "vehicle" else "right")
+    for vid, v in summary["per_vehicle"].items():
+        f = found.get(vid, {})
+        cars.add_row(
+            vid,
+            f"{v['answered']}/{v['frames']}",
+            "-" if v["alone_mean"] is None else f"{v['alone_mean']:.1f}",
+            "-" if v["fused_mean"] is None else f"{v['fused_mean']:.1f}",
+            str(f.get("alone", "-")),
+            str(f.get("fused", "-")),
+            str(f.get("gt", "-")),
+            "-" if v["wire_bytes_median"] is None else f"{v['wire_bytes_median']:,.0f}",
+        )
+    stages = Table(title="where the milliseconds go (per frame)")
+    for col in ("stage", "median ms", "p95 ms"):
+        stages.add_column(col, justify="left" if col == "stage" else "right")
+    shown = {
+        "extract": "extract (vehicle: voxelize + VFE)",
+        "encode": "encode + sign",
+        "uplink": "uplink (queue + airtime)",
+        "network": "link (round trip - edge's own time)",
+        "server.receive": "edge: receive the upload (the radio)",
+        "server.decode": "edge: decode",
+        "server.slot_wait": "edge: wait for the slot's neighbours",
+        "server.queue": "edge: queue behind other fusions",
+        "server.fuse": "edge: fuse (maxout)",
+        "server.middle": "edge: middle layers",
+        "server.rpn": "edge: RPN",
+        "server.nms": "edge: NMS + voting",
+        "server.refine": "edge: box refinement",
+        "server.total": "edge: total (receive included)",
+        "downlink": "downlink",
+        "total": "total (capture to fused boxes)",
+    }
+    for key, label in shown.items():
+        s = summary["stages_ms"].get(key)
+        if s is not None:
+            stages.add_row(label, f"{s['median']:.1f}", f"{s['p95']:.1f}")
+    lines: list[Any] = [cars, stages]
+    if acc:
+        ap = acc["ap"]
+        lines.append(
+            Text(
+                "AP@0.7 (BEV, cooperative ground truth, all/near/far): alone "
+                + " / ".join(_ap(ap.get("alone", {}), r) for r in ("all", "near", "far"))
+                + ", fused "
+                + " / ".join(_ap(ap.get("fused", {}), r) for r in ("all", "near", "far"))
+            )
+        )
+    return lines
+
+
+def _ap(values: dict[str, float | None], key: str) -> str:
+    value = values.get(key)
+    return "-" if value is None else f"{value:.1f}"
 
 
 def _command_line() -> str:

@@ -159,3 +159,11 @@ def test_timing_benchmarks(tmp_path: Path) -> None:
     assert {row["preset"] for row in det["rows"]} == {"lite"}
     sim = _bench("sim_speed", tmp_path, "--frames", "2", "--vehicles", "2")
     assert len(sim["rows"]) == 6
+
+
+@pytest.mark.slow
+def test_link(tmp_path: Path) -> None:
+    out = _bench("link", tmp_path, "--quick")
+    assert {r["path"] for r in out["rows"]} >= {"proxy"}
+    assert all(r["measured_s"] > 0 and r["model_s"] > 0 for r in out["rows"])
+    assert out["capacity"]["VFF u8"]["dsrc-6"] >= 1

@@ -53,4 +53,5 @@ async def post_frame(request: Request, state: StateDep) -> FrameResult:
     check_length(request.headers, limit)
     async with state.pipeline.admit(claim):
         body = await read_body(request, limit)
-        return await state.pipeline.handle(Upload(claim, key, body, compression, started))
+        upload = Upload(claim, key, body, compression, started, time.perf_counter())
+        return await state.pipeline.handle(upload)

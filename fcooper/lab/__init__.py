@@ -10,5 +10,6 @@ lab imports the core. Modules:
 - ``metrics``, ``evaluate``, ``report``: the evaluation protocol and ``fcooper evaluate``;
 - ``channels``: spatial channel ranking (``fcooper rank-channels``);
 - ``inspection``, ``bev``: what a frame directory holds and its bird's-eye view;
-- ``machine``: the machine a measurement ran on and the benchmark scripts' plumbing.
+- ``machine``: the machine a measurement ran on and the benchmark scripts' plumbing;
+- ``demo``, ``demo_plot``: ``fcooper demo`` (edge, link and fleet as processes) and its picture.
 """

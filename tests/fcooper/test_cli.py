@@ -200,14 +200,3 @@ def test_bad_option_exits_non_zero() -> None:
     assert result.returncode == 1
     assert "scenario" in result.stderr and "Traceback" not in result.stderr
 
-
-# edge_server.cli is built now (its own tests cover it); these two are still placeholders.
-@pytest.mark.parametrize("module", ["vehicle_client.cli", "netem.cli"])
-def test_placeholder_commands_exit_2(module: str) -> None:
-    result = subprocess.run(
-        [sys.executable, "-c", f"from {module} import main; main()"],
-        capture_output=True,
-        text=True,
-        check=False,
-    )
-    assert result.returncode == 2 and "not built yet" in result.stderr

@@ -23,7 +23,18 @@ from ..conftest import EdgeFactory, Fleet, running
 
 pytestmark = pytest.mark.asyncio
 
-STAGES = {"decode", "slot_wait", "queue", "fuse", "middle", "rpn", "nms", "refine", "total"}
+STAGES = {
+    "receive",
+    "decode",
+    "slot_wait",
+    "queue",
+    "fuse",
+    "middle",
+    "rpn",
+    "nms",
+    "refine",
+    "total",
+}
 # The agreed answer of POST /v1/frames (load generators are written against it).
 SCHEMA = {"vehicle_id", "seq", "t", "mode", "boxes", "world_boxes", "scores", "fused"}
 SCHEMA |= {"skipped", "times_ms"}
@@ -68,6 +79,7 @@ async def test_a_frame_is_answered_in_the_agreed_schema(edge: EdgeFactory, fleet
     )
     assert set(answer["times_ms"]) == STAGES
     assert answer["times_ms"]["total"] >= answer["times_ms"]["rpn"] > 0
+    assert 0 <= answer["times_ms"]["receive"] < answer["times_ms"]["total"]
 
 
 @pytest.mark.parametrize(
@@ -87,7 +99,13 @@ async def test_every_kind_is_fused_with_its_neighbour(
         second = await client.post("/v1/frames", **fleet.upload("car0", 0, 0.0, kind=kind, x=3.0))
     assert first.status_code == second.status_code == 200, second.text
     assert second.json()["mode"] == mode and second.json()["fused"] == ["car1"]
-    assert set(second.json()["times_ms"]) == stages | {"decode", "slot_wait", "queue", "total"}
+    assert set(second.json()["times_ms"]) == stages | {
+        "receive",
+        "decode",
+        "slot_wait",
+        "queue",
+        "total",
+    }
 
 
 async def test_skipped_neighbours_say_why(edge: EdgeFactory, fleet: Fleet) -> None:

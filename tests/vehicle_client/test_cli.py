@@ -1,0 +1,156 @@
+"""``vehicle-client`` end to end against a real edge: a fleet, the failure paths, keygen."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import stat
+import subprocess
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import pytest
+from typer.testing import CliRunner
+
+from fcooper.signing import generate_keys
+from vehicle_client.cli import app, main
+
+RunClient = Callable[..., "subprocess.CompletedProcess[str]"]
+
+
+def _report(path: Path) -> dict[str, Any]:
+    return json.loads(path.read_text())
+
+
+@pytest.mark.parametrize("link", ["ideal", "dsrc-6"])
+def test_a_fleet_is_replayed_and_fused(
+    fleet: Any, edge: str, tmp_path: Path, link: str, run_client: RunClient
+) -> None:
+    out = tmp_path / "report.json"
+    args = ["--frames", str(fleet.scene), "--server", edge, "--keys-dir", str(fleet.keys)]
+    result = run_client(*args, "--link", link, "--rate", "2", "--report", str(out))
+    assert result.returncode == 0, result.stderr + result.stdout
+    report = _report(out)
+    assert report["outcome"] == "ok" and report["vehicles"] == ["car0", "car1", "car2"]
+    frames = report["frames"]
+    assert len(frames) == 6 and {f["status"] for f in frames} == {"ok"}
+    # Capture 1: every vehicle knows the others from capture 0, so the edge waits for them
+    # (up to its 0.5 s slot wait: a loaded machine may still leave one out).
+    last = [f for f in frames if f["index"] == 1]
+    assert all(f["fused"] for f in last) and any(len(f["fused"]) == 2 for f in last), last
+    assert all(f["fused_scores"] and f["alone_scores"] is not None for f in frames)
+    stages = report["summary"]["stages_ms"]
+    for stage in ("extract", "encode", "server.total", "server.fuse", "round_trip", "total"):
+        assert stages[stage]["n"] == 6 and stages[stage]["median"] > 0, stage
+    if link != "ideal":
+        assert stages["uplink"]["median"] > 0 and "uplink_airtime" in stages
+    assert report["accuracy"]["ap"]["fused"]["all"] is not None
+    assert "stages" in result.stdout and "server.total" in result.stdout
+    assert "per vehicle" in result.stdout and "Traceback" not in result.stderr
+
+
+def test_server_down_is_one_line_and_exit_1(
+    fleet: Any, free_port: int, run_client: RunClient
+) -> None:
+    url = f"http://127.0.0.1:{free_port}"
+    result = run_client(
+        "--frames", str(fleet.scene), "--server", url, "--keys-dir", str(fleet.keys)
+    )
+    lines = result.stderr.strip().splitlines()
+    assert result.returncode == 1 and len(lines) == 1, result.stderr
+    assert url in lines[0] and "cannot reach" in lines[0]
+
+
+def test_a_wrong_key_prints_the_edges_refusal(
+    fleet: Any, edge: str, tmp_path: Path, run_client: RunClient
+) -> None:
+    stranger = generate_keys(tmp_path / "car0.key")  # not the key the edge enrolled for car0
+    out = tmp_path / "report.json"
+    result = run_client(
+        "--frames", str(fleet.scene), "--server", edge, "--vehicles", "car0",
+        "--key", str(stranger.private), "--link", "ideal", "--rate", "4", "--report", str(out),
+    )  # fmt: skip
+    assert result.returncode == 1, result.stderr
+    assert "403 forged" in result.stderr and "Traceback" not in result.stderr
+    frames = _report(out)["frames"]
+    assert [f["status"] for f in frames] == ["stop_vehicle"]  # not retried, not continued
+
+
+def test_ctrl_c_stops_cleanly_and_writes_the_report(
+    fleet: Any, edge: str, tmp_path: Path, command: Callable[..., list[str]]
+) -> None:
+    out = tmp_path / "report.json"
+    args = ["--frames", str(fleet.scene), "--server", edge, "--keys-dir", str(fleet.keys)]
+    process = subprocess.Popen(
+        command(*args, "--link", "ideal", "--rate", "0.2", "--report", str(out)),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    assert process.stderr is not None
+    try:
+        for line in process.stderr:  # one line per finished frame: wait for capture 0
+            if "frame 0: ok" in line:
+                break
+        process.send_signal(signal.SIGINT)  # capture 1 is 5 s away
+        stderr = process.stderr.read()  # the rest (communicate() would miss what is buffered)
+        assert process.stdout is not None
+        stdout = process.stdout.read()
+        process.wait(60)
+    finally:
+        if process.poll() is None:
+            process.kill()
+    assert process.returncode == 130, stderr
+    assert "interrupted" in stderr and "Traceback" not in stderr
+    report = _report(out)
+    assert report["interrupted"] and report["outcome"] == "interrupted"
+    assert any(f["status"] == "ok" and f["index"] == 0 for f in report["frames"])
+    assert all(f["index"] == 0 for f in report["frames"])  # capture 1 never happened
+    assert "stages" in stdout
+
+
+def test_keygen_writes_a_pair_and_says_how_to_enrol_it(
+    tmp_path: Path, command: Callable[..., list[str]]
+) -> None:
+    result = CliRunner().invoke(app, ["keygen", "car7", "--out", str(tmp_path / "k")])
+    assert result.exit_code == 0, result.output
+    private, public = tmp_path / "k" / "car7.key", tmp_path / "k" / "car7.key.pub"
+    assert stat.S_IMODE(os.stat(private).st_mode) == 0o600 and public.is_file()
+    assert f"edge-server enroll car7 {public}" in result.output
+    again = subprocess.run(
+        command("keygen", "car7", "--out", str(tmp_path / "k")),
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert again.returncode == 1 and len(again.stderr.strip().splitlines()) == 1
+    assert "already there" in again.stderr
+
+
+@pytest.mark.parametrize(
+    ("args", "code", "words"),
+    [
+        (["--frames", "x"], 2, ["--server"]),
+        (["--frames", "/nowhere", "--server", "http://127.0.0.1:1"], 1, ["/nowhere"]),
+        (["--frames", ".", "--server", "http://h", "--mode", "fast"], 1, ["--mode"]),
+        (["--frames", ".", "--server", "http://h", "--rate", "0"], 1, ["--rate"]),
+        (["--frames", ".", "--server", "h:1"], 1, ["--server", "http://"]),
+        (["keygen", "car 7", "--out", "k"], 2, ["VEHICLE_ID"]),
+    ],
+)
+def test_bad_invocations_are_one_line(
+    args: list[str],
+    code: int,
+    words: list[str],
+    monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    monkeypatch.setattr(sys, "argv", ["vehicle-client", *args])
+    with pytest.raises(SystemExit) as exc:
+        main()
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert exc.value.code == code, lines
+    assert len(lines) == 1 and all(w in lines[0] for w in words), lines
