@@ -1,4 +1,4 @@
-"""Smoke runs of the service benchmarks (load, slots): the real scripts against a real
+"""Smoke runs of the service benchmarks (load, slots, end_to_end): the real scripts against a real
 ``edge-server`` they start on 127.0.0.1, tiny sizes, results in a temp dir.
 
 They check that each script runs end to end and writes well-formed results; timings are never
@@ -90,3 +90,16 @@ def test_slots(tmp_path: Path) -> None:
         assert all(math.isnan(v) or 0.0 <= v <= 1.0 for v in row["ap"].values())
     bounds = out["offline"]["3"]
     assert set(bounds) == {"all neighbours (offline)", "none (offline)"}
+
+
+@pytest.mark.slow
+def test_end_to_end(tmp_path: Path) -> None:
+    payload = _bench("end_to_end", tmp_path, "--captures", "2", "--links", "dsrc-6")
+    (run,) = payload["runs"]
+    assert run["link"] == "dsrc-6" and run["answered"] == run["frames"] == 6
+    stages = run["stages_ms"]
+    for key in ("extract", "uplink", "uplink_airtime", "server.rpn", "downlink", "total"):
+        assert stages[key]["median"] > 0, key
+    # the parts cannot exceed the whole: capture to boxes holds the uplink and the edge's RPN
+    assert stages["total"]["median"] > stages["uplink_airtime"]["median"]
+    assert "dsrc-6" in (tmp_path / "end_to_end.md").read_text()
