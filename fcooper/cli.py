@@ -201,8 +201,22 @@ def train(
     preset: Annotated[
         str, typer.Option(help="Model preset: lite (CPU) | paper (GPU) | tiny.")
     ] = "lite",
-    scenes: Annotated[int, typer.Option(help="Train scenes per scenario and sensor.")] = 40,
-    frames: Annotated[int, typer.Option(help="Captures per scene.")] = 4,
+    scenes: Annotated[
+        int,
+        typer.Option(help="Train scenes per scenario and sensor (0: none, with --frames DIR)."),
+    ] = 40,
+    frames: Annotated[
+        list[str] | None,
+        typer.Option(
+            help="Captures per simulated scene (default 4), or a labelled dataset to train on "
+            "as well: a frame directory in our layout, KITTI, OPV2V or DAIR-V2X (repeatable; "
+            "the last --val-share of each one's labelled captures validate).",
+            show_default=False,
+        ),
+    ] = None,
+    val_share: Annotated[
+        float, typer.Option(help="Share of each --frames DIR's captures held out to validate.")
+    ] = 0.1,
     vehicles: Annotated[int, typer.Option(help="Connected vehicles per scene (2-5).")] = 3,
     steps: Annotated[int, typer.Option(help="Optimiser steps.")] = 6000,
     batch_size: Annotated[int, typer.Option(help="Receiver samples per step.")] = 4,
@@ -246,11 +260,15 @@ def train(
     from fcooper.lab.train import train as run_training
 
     _set_threads(threads)
+    # --frames N: captures per scene; --frames DIR: a dataset (a value that is no integer).
+    counts = [int(v) for v in frames or () if v.strip().isdigit()]
     config = TrainConfig(
         out=out,
         preset=preset,
         scenes=scenes,
-        frames=frames,
+        frames=counts[-1] if counts else 4,
+        frames_dirs=tuple(Path(v) for v in frames or () if not v.strip().isdigit()),
+        val_share=val_share,
         vehicles=vehicles,
         steps=steps,
         batch_size=batch_size,
@@ -302,7 +320,15 @@ def evaluate(
         str, typer.Option(help="Comma-separated: none, vff, sff, raw, late.")
     ] = "none",
     scenes: Annotated[int, typer.Option(help="Scenes per scenario and sensor.")] = 4,
-    frames: Annotated[int, typer.Option(help="Captures per scene.")] = 5,
+    frames: Annotated[
+        list[str] | None,
+        typer.Option(
+            help="Captures per scene of the split (default 5), or a labelled frame directory "
+            "to evaluate instead of a split: ours, KITTI (velodyne/ + label_2/ + calib/), "
+            "OPV2V or DAIR-V2X; repeat for several directories.",
+            show_default=False,
+        ),
+    ] = None,
     data_root: Annotated[
         Path | None,
         typer.Option(
@@ -318,27 +344,43 @@ def evaluate(
     ] = None,
     threads: ThreadsOption = None,
 ) -> None:
-    """AP@0.7 / @0.5 (BEV and 3D), near/far, per scenario and sensor (DESIGN.md §10)."""
-    from fcooper.lab.report import run_evaluation
+    """AP@0.7 / @0.5 (BEV and 3D), near/far, per scenario and sensor (DESIGN.md §10), and
+    false positives per frame at score >= 0.5; on a simulated split or on frame directories."""
+    from fcooper.lab.report import run_evaluation, run_frames_evaluation
 
     _set_threads(threads)
+    # --frames N: captures per scene; --frames DIR: a directory (a value that is no integer).
+    counts = [int(v) for v in frames or () if v.strip().isdigit()]
+    directories = [Path(v) for v in frames or () if not v.strip().isdigit()]
+    fusions = tuple(m.strip() for m in fusion.split(","))
+    name = "frames" if directories else split
     with _progress() as progress:
-        task = progress.add_task(f"evaluate {split}", total=None)
+        task = progress.add_task(f"evaluate {name}", total=None)
 
         def _advance(stage: str, done: int, total: int) -> None:
-            progress.update(task, completed=done, total=total, description=f"{split}: {stage}")
+            progress.update(task, completed=done, total=total, description=f"{name}: {stage}")
 
-        report = run_evaluation(
-            weights=_weights(weights),
-            split=split,
-            fusions=tuple(m.strip() for m in fusion.split(",")),
-            scenes=scenes,
-            frames=frames,
-            data_root=_data_root(data_root),
-            min_points=min_points,
-            progress=_advance,
-            command=_command_line(),
-        )
+        if directories:
+            report = run_frames_evaluation(
+                weights=_weights(weights),
+                directories=directories,
+                fusions=fusions,
+                min_points=min_points,
+                progress=_advance,
+                command=_command_line(),
+            )
+        else:
+            report = run_evaluation(
+                weights=_weights(weights),
+                split=split,
+                fusions=fusions,
+                scenes=scenes,
+                frames=counts[-1] if counts else 5,
+                data_root=_data_root(data_root),
+                min_points=min_points,
+                progress=_advance,
+                command=_command_line(),
+            )
     console.print(report.markdown)
     if out is not None:
         for path in report.write(out):

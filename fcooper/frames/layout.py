@@ -265,10 +265,15 @@ class LayoutSource(FrameSource):
         t, pose, noise = _parse_frame_meta(meta_path, load_json(meta_path))
         return Frame(vehicle_id, index, t, points, pose, noise)
 
+    def has_labels(self, index: int) -> bool:
+        return index in self._labels
+
     def labels(self, index: int) -> list[Label] | None:
         """Labels of step ``index``; ``None`` when ``labels/<index>.json`` does not exist
         (unknown ground truth, as opposed to ``[]``: no objects)."""
         path = self._labels.get(index)
         if path is None:
             return None
-        return _parse_labels(path, load_json(path))
+        labels = _parse_labels(path, load_json(path))
+        self._check_own_labels(index, labels)
+        return labels

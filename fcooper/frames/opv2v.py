@@ -18,8 +18,17 @@ OPV2V is published at 10 Hz but its file numbers are CARLA ticks (they step by 2
 simulation), so the position rather than the number is what advances 100 ms per frame — the
 same convention OpenCOOD's time-delay code uses.
 
+Points: PCD fields ``x y z intensity``, or ``x y z rgb`` as OPV2V and V2XSet ship them (CARLA's
+intensity packed into the colour, as Open3D writes it): intensity is then the red byte / 255,
+exactly what OpenCOOD's ``pcd_utils.pcd_to_np`` reads (``np.asarray(pcd.colors)[:, 0]``). The
+vehicle's own body is masked as OpenCOOD's ``mask_ego_points`` does: points with
+-1.95 <= x <= 2.95 and -1.1 <= y <= 1.1 m in the LiDAR frame are dropped (every height).
+
 Labels: every vehicle in the CAVs' ``vehicles`` tables at that timestamp (one label per actor
-id; the CAVs list each other), class ``"car"``, box in our world frame, hit counts unknown (``{}``).
+id; the CAVs list each other), class ``"car"``, box in our world frame. OPV2V labels carry no
+hit counts, so ``points`` are counted in every CAV's (masked) cloud at that step. A CAV's own
+car is the label with its actor id (its folder name), as in our layout; a CAV alone in its
+scenario has none (no other CAV lists it), and a warning is logged when one of several lacks it.
 """
 
 from __future__ import annotations
@@ -34,16 +43,21 @@ from pypcd4 import PointCloud
 
 from fcooper.errors import FrameError
 from fcooper.frames import _fields as fields
+from fcooper.frames._hits import with_hits
 from fcooper.frames._io import pair_files
 from fcooper.frames.points import check_points
 from fcooper.frames.records import Frame, Label, SceneInfo
 from fcooper.frames.source import FrameSource
 from fcooper.geometry import rotation_matrix
 
-__all__ = ["Opv2vSource", "carla_pose_to_ours", "find_cavs", "is_opv2v"]
+__all__ = ["EGO_BOX", "Opv2vSource", "carla_pose_to_ours", "find_cavs", "is_opv2v", "mask_ego"]
 
 RATE_HZ = 10.0  # OPV2V's published frame rate
 _PCD_FIELDS = ("x", "y", "z", "intensity")
+_RGB_FIELDS = ("x", "y", "z", "rgb")
+#: The vehicle's own body in its LiDAR frame, ``(x_min, x_max, y_min, y_max)`` metres: OpenCOOD's
+#: ``mask_ego_points`` (opencood/utils/pcd_utils.py); symmetric in y, so either handedness.
+EGO_BOX = (-1.95, 2.95, -1.1, 1.1)
 _MIRROR_Y = np.array([1.0, -1.0, 1.0])
 
 # Faster C loader when PyYAML was built with libyaml (OPV2V yamls carry large camera blocks).
@@ -85,18 +99,48 @@ def _load_yaml(path: Path) -> dict[str, object]:
     return data
 
 
+def mask_ego(points: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]:
+    """``points (N, >=3)`` without those on the vehicle's own body (:data:`EGO_BOX`)."""
+    x0, x1, y0, y1 = EGO_BOX
+    x, y = points[:, 0], points[:, 1]
+    return points[~((x >= x0) & (x <= x1) & (y >= y0) & (y <= y1))]
+
+
+def _red(path: Path, rgb: npt.NDArray[np.generic]) -> npt.NDArray[np.float32]:
+    """Intensity in [0, 1] from a packed ``rgb`` column (float32 bits or uint32): red / 255."""
+    if rgb.dtype == np.float32:
+        packed = np.ascontiguousarray(rgb).view(np.uint32)
+    elif rgb.dtype in (np.uint32, np.int32):
+        packed = rgb.astype(np.uint32)
+    else:
+        raise FrameError(path, f"PCD field rgb must be 4-byte F or U, got {rgb.dtype}")
+    return (((packed >> 16) & 0xFF).astype(np.float32) / np.float32(255.0)).astype(np.float32)
+
+
 def _read_pcd(path: Path) -> npt.NDArray[np.float32]:
-    """``(N, 4)`` float32 x, y, z, intensity from a PCD file, still in CARLA's left-handed frame."""
+    """``(N, 4)`` float32 x, y, z, intensity from a PCD file (fields ``x y z intensity`` or
+    ``x y z rgb``, module docstring), still in CARLA's left-handed frame."""
     try:
         cloud = PointCloud.from_path(path)
     except Exception as exc:  # pypcd4 raises assorted ValueError/pydantic/struct errors
         raise FrameError(path, f"not a readable PCD file: {exc}") from exc
-    missing = [name for name in _PCD_FIELDS if name not in cloud.fields]
+    wanted = _PCD_FIELDS if "intensity" in cloud.fields else _RGB_FIELDS
+    missing = [name for name in wanted if name not in cloud.fields]
     if missing:
-        raise FrameError(path, f"PCD lacks field(s) {', '.join(missing)} (has {cloud.fields})")
-    points = np.asarray(cloud.numpy(_PCD_FIELDS), dtype=np.float32).reshape(-1, 4)
+        raise FrameError(
+            path,
+            f"PCD lacks field(s) {', '.join(missing)} (has {cloud.fields}; needs x y z and"
+            " intensity or rgb)",
+        )
+    data = cloud.pc_data
+    xyz = [np.asarray(data[name], dtype=np.float32).reshape(-1) for name in ("x", "y", "z")]
+    if wanted is _PCD_FIELDS:
+        intensity = np.asarray(data["intensity"], dtype=np.float32).reshape(-1)
+    else:
+        intensity = _red(path, np.asarray(data["rgb"]).reshape(-1))
+    points = np.stack([*xyz, intensity], axis=1).astype(np.float32).reshape(-1, 4)
     check_points(path, points)
-    return points
+    return mask_ego(points)
 
 
 def _vehicle_labels(path: Path, data: dict[str, object]) -> list[Label]:
@@ -161,8 +205,12 @@ class Opv2vSource(FrameSource):
         points[:, 1] = -points[:, 1]  # left-handed LiDAR frame -> ours (module docstring)
         return Frame(vehicle_id, index, index / RATE_HZ, points, carla_pose_to_ours(carla_pose))
 
+    def has_labels(self, index: int) -> bool:
+        return 0 <= index < len(self._stamps)
+
     def labels(self, index: int) -> list[Label] | None:
-        """All vehicles any CAV lists at step ``index``; the first CAV (sorted id) wins a tie."""
+        """All vehicles any CAV lists at step ``index`` (the first CAV, by sorted id, wins a
+        tie), with their hits in every CAV's cloud of that step."""
         if not 0 <= index < len(self._stamps):
             return None
         merged: dict[str, Label] = {}
@@ -173,4 +221,8 @@ class Opv2vSource(FrameSource):
             yaml_path = files[1]
             for label in _vehicle_labels(yaml_path, _load_yaml(yaml_path)):
                 merged.setdefault(label.id, label)
-        return list(merged.values())
+        frames = self.frames_at(index)
+        labels = with_hits(list(merged.values()), frames)
+        if len(frames) > 1:  # a lone CAV is listed by nobody (module docstring)
+            self._check_own_labels(index, labels)
+        return labels

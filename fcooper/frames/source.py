@@ -2,14 +2,18 @@
 
 from __future__ import annotations
 
+import logging
 from abc import ABC, abstractmethod
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 
 from fcooper.errors import FrameError
+from fcooper.frames.camera import CameraView
 from fcooper.frames.records import Frame, Label, SceneInfo
 
 __all__ = ["FrameSource"]
+
+log = logging.getLogger(__name__)
 
 
 class FrameSource(ABC):
@@ -26,8 +30,16 @@ class FrameSource(ABC):
     whatever the layout on disk; reading is lazy (one file pair per :meth:`read`).
 
     Subclasses pass the index table to ``__init__`` and implement :meth:`_read` and
-    :meth:`labels`.
+    :meth:`labels`; layouts whose labels cover only part of the scene override :meth:`view`.
+
+    The receiver's own car: where a layout labels its connected vehicles, the label whose id
+    equals a vehicle id is that vehicle's car (our layout; OPV2V, whose CAV ids are CARLA actor
+    ids), and a warning is logged once per vehicle when no label matches it. KITTI and
+    DAIR-V2X never label the sensor car (:attr:`labels_own_cars` is False there).
     """
+
+    #: Whether this layout's labels include each connected vehicle's own car (id == vehicle id).
+    labels_own_cars: bool = True
 
     root: Path
     scene: SceneInfo
@@ -40,6 +52,7 @@ class FrameSource(ABC):
         self._members = {vid: frozenset(ix) for vid, ix in self._frames.items()}
         self.vehicle_ids = tuple(sorted(self._frames))
         self._all = tuple(sorted(set().union(*self._members.values())))
+        self._warned: set[str] = set()
 
     def __repr__(self) -> str:
         return (
@@ -73,6 +86,34 @@ class FrameSource(ABC):
     @abstractmethod
     def labels(self, index: int) -> list[Label] | None:
         """Ground truth of scene step ``index`` (world frame), or ``None`` where there is none."""
+
+    def has_labels(self, index: int) -> bool:
+        """Whether step ``index`` has ground truth (:meth:`labels` is not ``None``); layouts
+        answer without parsing where they can."""
+        return self.labels(index) is not None
+
+    def view(self, index: int) -> CameraView | None:
+        """Where the labels of step ``index`` are complete (world frame): a camera's view for
+        KITTI and DAIR-V2X, ``None`` (everywhere) for our layout and OPV2V."""
+        return None
+
+    def _check_own_labels(self, index: int, labels: Sequence[Label]) -> None:
+        """Warn (once per vehicle) when no label of step ``index`` is a vehicle's own car, where
+        the layout labels them (:attr:`labels_own_cars`); evaluation then cannot tell the
+        receiver's car from a car it should find."""
+        if not self.labels_own_cars:
+            return
+        ids = {label.id for label in labels}
+        for vid in self.vehicle_ids:
+            if index in self._members[vid] and vid not in ids and vid not in self._warned:
+                self._warned.add(vid)
+                log.warning(
+                    "%s: no label of frame %d has the id of vehicle %r, so its own car is not"
+                    " known (label id == vehicle id); a detection of it would count as false",
+                    self.root,
+                    index,
+                    vid,
+                )
 
     @abstractmethod
     def _read(self, vehicle_id: str, index: int) -> Frame:

@@ -19,9 +19,10 @@ share one cache.
 from __future__ import annotations
 
 import logging
+import math
 import os
 import shutil
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Collection, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -31,7 +32,14 @@ from fcooper.lab.samples import GroundTruth, Sample, make_samples
 from fcooper.sim import LIDARS, SCENARIOS, SimConfig, simulate, split_seeds
 from fcooper.voxel import VoxelGrid
 
-__all__ = ["DATA_ENV", "DataSpec", "SceneSet", "default_data_root", "scene_set"]
+__all__ = [
+    "DATA_ENV",
+    "DataSpec",
+    "SceneSet",
+    "default_data_root",
+    "scene_set",
+    "split_captures",
+]
 
 log = logging.getLogger(__name__)
 
@@ -113,14 +121,31 @@ class SceneSet(Sequence[Sample]):
     """Indexable receiver samples over several frame directories."""
 
     def __init__(
-        self, sources: Sequence[FrameSource], grid: VoxelGrid, min_points: int, rule: GroundTruth
+        self,
+        sources: Sequence[FrameSource],
+        grid: VoxelGrid,
+        min_points: int,
+        rule: GroundTruth,
+        labelled_only: bool = False,
+        captures: Sequence[Collection[int] | None] | None = None,
     ) -> None:
+        """``labelled_only``: index only the captures that have ground truth (evaluation and
+        training on recorded data, where unlabelled frames are common); otherwise a capture
+        without labels has none (every detection would be false). ``captures``: per source,
+        the capture indices to use (``None``: all), e.g. a train/val split of one directory."""
         self.sources = list(sources)
         self.grid, self.min_points, self.rule = grid, min_points, rule
+        chosen: list[set[int] | None] = (
+            [None if c is None else set(c) for c in captures]
+            if captures is not None
+            else [None] * len(self.sources)
+        )
         self._index = [
             (s, i, vid)
             for s, source in enumerate(self.sources)
             for i in source.indices()
+            if (chosen[s] is None or i in chosen[s])  # type: ignore[operator]
+            and (not labelled_only or source.has_labels(i))
             for vid in source.vehicle_ids
             if i in source.indices(vid)
         ]
@@ -142,6 +167,7 @@ class SceneSet(Sequence[Sample]):
             scenario=scene.scenario or "recorded",
             lidar=scene.lidar,
             receivers=[vid],
+            view=source.view(index),
         )
         return sample
 
@@ -175,3 +201,15 @@ def scene_set(
             progress(n + 1, len(configs))
     sources = [open_frames(d) for d in [*dirs, *extra]]
     return SceneSet(sources, grid, min_points, rule)
+
+
+def split_captures(source: FrameSource, val_share: float) -> tuple[list[int], list[int]]:
+    """``(train, val)`` labelled capture indices of a recorded directory: the last
+    ``ceil(val_share * n)`` labelled captures (in index order, so neighbouring captures of a
+    drive stay on one side) are validation, the rest training; a directory with a single
+    labelled capture trains and validates on it."""
+    labelled = [i for i in source.indices() if source.has_labels(i)]
+    if len(labelled) < 2 or val_share <= 0:
+        return labelled, labelled if len(labelled) < 2 else []
+    n_val = min(len(labelled) - 1, max(1, math.ceil(val_share * len(labelled))))
+    return labelled[:-n_val], labelled[-n_val:]

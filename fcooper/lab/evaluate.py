@@ -6,6 +6,13 @@ sees (``cooperative``) — with rotated BEV IoU and 3D IoU at 0.7 and 0.5. Detec
 (scenario x sensor x range) are ranked globally and AP is computed by :mod:`fcooper.lab.metrics`.
 Ranges: ``near`` is a ground-truth (or unmatched detection) centre closer than 20 m to the
 receiver in BEV, ``far`` the rest, as in the paper's Table 1.
+
+Where a sample's labels cover only a camera's view (KITTI, DAIR-V2X), a detection that matches
+no car is judged only inside that view and outside its DontCare regions
+(:func:`excluded_detections`); elsewhere nobody knows whether it is false.
+:func:`operating_points` gives the figure the real-data target is stated in: false positives
+per frame at score >= 0.5 (matching at BEV IoU 0.5, inside the evaluated region) and the
+recall at that score.
 """
 
 from __future__ import annotations
@@ -18,7 +25,7 @@ import numpy as np
 import numpy.typing as npt
 
 from fcooper.cooperative import FUSION_MODES, CooperativeDetector
-from fcooper.geometry import bev_iou_paired, wrap_angle
+from fcooper.geometry import bev_iou_paired, pose_to_matrix, transform_boxes, wrap_angle
 from fcooper.lab.metrics import IOU_FUNCTIONS, average_precision, match_frame
 from fcooper.lab.samples import Sample
 from fcooper.model import Detector
@@ -28,11 +35,14 @@ __all__ = [
     "NEAR_M",
     "APRow",
     "EvalFrame",
+    "OperatingPoint",
     "compute_ap_table",
     "detect_sample",
     "eval_frames",
+    "excluded_detections",
     "frame_ap",
     "localisation_errors",
+    "operating_points",
     "overall_ap",
     "quick_ap",
 ]
@@ -52,6 +62,8 @@ class EvalFrame:
     boxes: Array  # (D, 7)
     scores: Array  # (D,)
     truths: dict[str, tuple[Array, Array]]  # rule -> (gt (G, 7), ignore (I, 7))
+    # (D,) bool: detections outside the region the labels cover (not judged unless matched)
+    excluded: npt.NDArray[np.bool_] | None = None
 
 
 @dataclass(frozen=True)
@@ -78,6 +90,16 @@ def detect_sample(
     return dets.boxes.cpu().double().numpy(), dets.scores.cpu().double().numpy()
 
 
+def excluded_detections(sample: Sample, boxes: Array) -> npt.NDArray[np.bool_] | None:
+    """``(D,)`` which of ``boxes (D, 7)`` (receiver LiDAR frame) lie outside the region where
+    ``sample``'s labels are complete (its camera view, or in a DontCare box); ``None`` when
+    the labels cover everything."""
+    if sample.view is None:
+        return None
+    world = transform_boxes(boxes, pose_to_matrix(sample.receiver.true_pose))
+    return sample.view.excludes(world)
+
+
 def _near(boxes: Array) -> npt.NDArray[np.bool_]:
     return np.hypot(boxes[:, 0], boxes[:, 1]) < NEAR_M
 
@@ -91,7 +113,7 @@ def _accumulate(
     )
     for f in frames:
         gt, ignore = f.truths[truth]
-        m = match_frame(f.boxes, f.scores, gt, threshold, IOU_FUNCTIONS[iou], ignore)
+        m = match_frame(f.boxes, f.scores, gt, threshold, IOU_FUNCTIONS[iou], ignore, f.excluded)
         det_near = _near(f.boxes[np.argsort(-f.scores, kind="stable")])  # in m's order
         gt_near = _near(gt)
         # A matched detection is near or far with its ground-truth box, an unmatched one by its
@@ -155,6 +177,7 @@ def eval_frames(
                 boxes,
                 scores,
                 {truth: (sample.gt_boxes, sample.ignore_boxes)},
+                excluded_detections(sample, boxes),
             )
         )
         if progress is not None:
@@ -196,7 +219,9 @@ def quick_ap(
 def frame_ap(frame: EvalFrame, truth: str, iou: str = "bev", threshold: float = 0.7) -> float:
     """AP of a single receiver sample (NaN when it has no ground truth), for the paper's Fig. 10."""
     gt, ignore = frame.truths[truth]
-    m = match_frame(frame.boxes, frame.scores, gt, threshold, IOU_FUNCTIONS[iou], ignore)
+    m = match_frame(
+        frame.boxes, frame.scores, gt, threshold, IOU_FUNCTIONS[iou], ignore, frame.excluded
+    )
     keep = ~m.ignored
     return average_precision(m.scores[keep], m.tp[keep], len(gt))
 
@@ -252,3 +277,64 @@ def localisation_errors(frames: Sequence[EvalFrame], truth: str) -> dict[str, di
             }
         )
     return out
+
+
+@dataclass(frozen=True)
+class OperatingPoint:
+    """The detections at or above one score, over a set of receiver samples (one sensor).
+
+    false_positives: detections at score >= ``min_score`` that match no ground-truth car at
+        BEV IoU 0.5 and are not ignored (ignore boxes, outside the evaluated region).
+    recall: ``{0.5: r, 0.7: r}`` share of the ground-truth cars matched by a detection at
+        score >= ``min_score``, at BEV IoU 0.5 and 0.7.
+    """
+
+    lidar: str
+    min_score: float
+    frames: int
+    false_positives: int
+    num_gt: int
+    recall: dict[float, float]
+
+    @property
+    def fp_per_frame(self) -> float:
+        return self.false_positives / self.frames if self.frames else float("nan")
+
+
+def operating_points(
+    frames: Sequence[EvalFrame], truth: str, min_score: float = 0.5
+) -> dict[str, OperatingPoint]:
+    """Per sensor (and ``"all"``): false positives per frame and recall at score >= ``min_score``
+    (the real-data target of DESIGN.md §9 is at most 2 per frame at 0.5)."""
+    fps: dict[str, int] = defaultdict(int)
+    count: dict[str, int] = defaultdict(int)
+    n_gt: dict[str, int] = defaultdict(int)
+    found: dict[tuple[str, float], int] = defaultdict(int)
+    for f in frames:
+        gt, ignore = f.truths[truth]
+        keep = f.scores >= min_score
+        boxes, scores = f.boxes[keep], f.scores[keep]
+        excluded = None if f.excluded is None else f.excluded[keep]
+        for lidar in (f.lidar, "all"):
+            count[lidar] += 1
+            n_gt[lidar] += len(gt)
+        for thr in THRESHOLDS:
+            m = match_frame(boxes, scores, gt, thr, IOU_FUNCTIONS["bev"], ignore, excluded)
+            for lidar in (f.lidar, "all"):
+                found[(lidar, thr)] += int(m.tp.sum())
+                if thr == 0.5:
+                    fps[lidar] += int((~m.tp & ~m.ignored).sum())
+    return {
+        lidar: OperatingPoint(
+            lidar,
+            min_score,
+            count[lidar],
+            fps[lidar],
+            n_gt[lidar],
+            {
+                thr: found[(lidar, thr)] / n_gt[lidar] if n_gt[lidar] else float("nan")
+                for thr in THRESHOLDS
+            },
+        )
+        for lidar in sorted(count, key=lambda k: (k == "all", k))
+    }

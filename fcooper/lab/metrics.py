@@ -52,8 +52,14 @@ def match_frame(
     threshold: float,
     iou: IouFn = bev_iou,
     ignore_boxes: npt.ArrayLike | None = None,
+    excluded: npt.ArrayLike | None = None,
 ) -> FrameMatch:
-    """Match ``det_boxes (D, 7)`` with scores ``(D,)`` to ``gt_boxes (G, 7)``, same frame."""
+    """Match ``det_boxes (D, 7)`` with scores ``(D,)`` to ``gt_boxes (G, 7)``, same frame.
+
+    excluded: ``(D,)`` bool in the order of ``det_boxes``: detections outside the region
+        where the labels are complete (KITTI's camera view, its DontCare boxes); those that
+        match no ground truth are ignored rather than false positives.
+    """
     boxes = np.asarray(det_boxes, dtype=np.float64).reshape(-1, 7)
     scores = np.asarray(det_scores, dtype=np.float64).reshape(-1)
     gts = np.asarray(gt_boxes, dtype=np.float64).reshape(-1, 7)
@@ -82,6 +88,9 @@ def match_frame(
         areas = (boxes[:, 3] * boxes[:, 4])[:, None] + (ign[:, 3] * ign[:, 4])[None, :]
         cover = ratio * areas / (1.0 + ratio) / (boxes[:, 3] * boxes[:, 4])[:, None]
         ignored = ~tp & (cover.max(axis=1) >= _IGNORE_COVER)
+    if excluded is not None and d:
+        outside = np.asarray(excluded, dtype=bool).reshape(-1)[order]
+        ignored = ignored | (~tp & outside)
     return FrameMatch(scores=scores, tp=tp, ignored=ignored, matched=matched)
 
 

@@ -11,6 +11,10 @@ box: detecting it is neither a true nor a false positive. The receiver's own car
 of its ground truth but is an ignore box too: a neighbour's points (raw), features (VFF, SFF) or
 boxes (late) on it let a fused detector find it, and that is neither rewarded nor punished.
 Boxes are moved into the receiver's LiDAR frame with its **true** pose.
+
+Where a layout labels only part of the scene (KITTI's and DAIR-V2X's camera view), the sample
+carries that :class:`~fcooper.frames.CameraView` (world frame), so that evaluation judges
+detections only where ground truth exists (:func:`fcooper.lab.evaluate.excluded_detections`).
 """
 
 from __future__ import annotations
@@ -23,7 +27,7 @@ import numpy as np
 import numpy.typing as npt
 import torch
 
-from fcooper.frames import Frame, Label
+from fcooper.frames import CameraView, Frame, Label
 from fcooper.geometry import invert, pose_to_matrix, transform_boxes
 from fcooper.voxel import VoxelGrid
 
@@ -57,6 +61,7 @@ class Sample:
     scenario: str
     lidar: str
     labels: tuple[Label, ...] = ()  # the capture's world-frame labels (to re-derive truths)
+    view: CameraView | None = None  # where the labels are complete (world frame); None: all
 
     @property
     def points(self) -> npt.NDArray[np.float32]:
@@ -105,14 +110,15 @@ def make_samples(
     scenario: str,
     lidar: str,
     receivers: Sequence[str] | None = None,
+    view: CameraView | None = None,
 ) -> list[Sample]:
     """One :class:`Sample` per receiver (default: every vehicle of the capture, sorted), each
-    with the capture's other vehicles as neighbours."""
+    with the capture's other vehicles as neighbours; ``view``: where the labels are complete."""
     out = []
     for vid in sorted(frames) if receivers is None else receivers:
         gt, ignore = receiver_truth(frames[vid], labels, grid, min_points, rule, tuple(frames))
         neighbours = tuple(frames[o] for o in sorted(frames) if o != vid)
         out.append(
-            Sample(frames[vid], gt, ignore, neighbours, scene, scenario, lidar, tuple(labels))
+            Sample(frames[vid], gt, ignore, neighbours, scene, scenario, lidar, tuple(labels), view)
         )
     return out

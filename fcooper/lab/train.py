@@ -1,8 +1,12 @@
-"""Training loop of the detector on simulated scenes (``fcooper train``).
+"""Training loop of the detector on simulated scenes and recorded datasets (``fcooper train``).
 
 Data: frame directories (DESIGN.md §4). By default ``train`` simulates them itself from the
 train seeds of :mod:`fcooper.sim.splits` into ``OUT/data`` (once; an existing complete scene is
-reused), so a run needs nothing but this repository. Each sample is one receiver at one capture
+reused), so a run needs nothing but this repository. ``frames_dirs`` adds a user's recorded
+dataset in any layout :func:`fcooper.frames.open_frames` reads (ours, KITTI, OPV2V, DAIR-V2X):
+its labelled captures are split per directory by :func:`fcooper.lab.datasets.split_captures`
+(the last ``val_share`` of them, in index order, validate; the rest train), and with
+``scenes=0`` nothing is simulated at all. Each sample is one receiver at one capture
 (:mod:`fcooper.lab.samples`), with its neighbours attached so that fused training can reuse the
 loop.
 
@@ -35,8 +39,9 @@ import numpy as np
 import torch
 
 from fcooper.errors import ConfigError
+from fcooper.frames import FrameSource, open_frames
 from fcooper.geometry import bev_iou
-from fcooper.lab.datasets import DataSpec, SceneSet, scene_set
+from fcooper.lab.datasets import DataSpec, SceneSet, scene_set, split_captures
 from fcooper.lab.evaluate import quick_ap
 from fcooper.lab.fused_inputs import make_train_input
 from fcooper.lab.samples import GroundTruth
@@ -106,11 +111,19 @@ class TrainConfig:
     pose_noise_deg: float = 0.0
     data_root: Path | None = None  # where simulated scenes are cached (default OUT/data)
     command: str = ""  # the command line, recorded in the manifest
+    # Recorded datasets (any readable layout), split into train/val by val_share.
+    frames_dirs: tuple[Path, ...] = field(default=())
+    val_share: float = 0.1
 
     def __post_init__(self) -> None:
-        for name in ("scenes", "frames", "steps", "batch_size", "checkpoint_every", "val_every"):
+        for name in ("frames", "steps", "batch_size", "checkpoint_every", "val_every"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.scenes < (0 if self.frames_dirs else 1):
+            least = "0 (with frame directories)" if self.frames_dirs else "1"
+            raise ConfigError(f"scenes must be >= {least}, got {self.scenes}")
+        if not 0.0 <= self.val_share < 1.0:
+            raise ConfigError(f"val_share must be in [0, 1), got {self.val_share}")
         get_preset(self.preset)  # raises ConfigError for an unknown preset
         unknown = sorted(set(self.fusion_modes) - set(TRAIN_MODES))
         if not self.fusion_modes or unknown:
@@ -257,11 +270,31 @@ def _datasets(
         config.scenarios,
         config.lidars,
     )
-    train_set = scene_set(
-        "train", spec, grid, config.min_points, GroundTruth.OWN, config.data, data_progress
-    )
-    val_spec = replace(spec, scenes=config.val_scenes)
-    val_set = scene_set("val", val_spec, grid, config.min_points, GroundTruth.OWN)
+    train_sources: list[FrameSource] = []
+    val_sources: list[FrameSource] = []
+    if config.scenes:
+        train_sources = scene_set(
+            "train", spec, grid, config.min_points, GroundTruth.OWN, config.data, data_progress
+        ).sources
+        val_spec = replace(spec, scenes=config.val_scenes)
+        val_sources = scene_set("val", val_spec, grid, config.min_points, GroundTruth.OWN).sources
+    train_captures: list[list[int] | None] = [None] * len(train_sources)
+    val_captures: list[list[int] | None] = [None] * len(val_sources)
+    for directory in config.frames_dirs:
+        source = open_frames(directory)
+        train_ix, val_ix = split_captures(source, config.val_share)
+        if not train_ix:
+            raise ConfigError(f"frames_dirs: {directory} has no labelled capture to train on")
+        log.info("%s: %d train, %d val captures", directory, len(train_ix), len(val_ix))
+        train_sources.append(source)
+        train_captures.append(train_ix)
+        if val_ix:
+            val_sources.append(source)
+            val_captures.append(val_ix)
+    # Recorded captures are labelled ones already (split_captures); simulated scenes all are.
+    rule = GroundTruth.OWN
+    train_set = SceneSet(train_sources, grid, config.min_points, rule, captures=train_captures)
+    val_set = SceneSet(val_sources, grid, config.min_points, rule, captures=val_captures)
     log.info("train samples %d, val samples %d", len(train_set), len(val_set))
     return train_set, val_set
 
@@ -368,7 +401,16 @@ def _save_final(run: _Run) -> TrainResult:
         "train": {
             k: (str(v) if isinstance(v, Path) else v)
             for k, v in asdict(config).items()
-            if k not in ("out", "weights_out", "data", "command", "init_weights", "data_root")
+            if k
+            not in (
+                "out",
+                "weights_out",
+                "data",
+                "command",
+                "init_weights",
+                "data_root",
+                "frames_dirs",
+            )
         },
         "train_seeds": run.train_set.describe(),
         "val_seeds": run.val_set.describe(),
@@ -389,6 +431,11 @@ def train(
 ) -> TrainResult:
     """Run (or resume) training; returns the final weights and manifest."""
     run = _setup(config, resume, data_progress)
+    if len(run.train_set) < config.batch_size:  # no full batch: the loop would never step
+        raise ConfigError(
+            f"batch_size must be at most the {len(run.train_set)} train samples, got "
+            f"{config.batch_size}"
+        )
     per_epoch = max(len(run.train_set) // config.batch_size, 1)
     while run.step < config.steps:
         epoch = run.step // per_epoch

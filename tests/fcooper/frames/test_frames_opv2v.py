@@ -226,3 +226,84 @@ def test_pcd_with_nan(tmp_path: Path) -> None:
     _write_cav(tmp_path, "641", "000069", [0.0] * 6, np.array([[np.nan, 0.0, 0.0, 0.5]]))
     with pytest.raises(FrameError, match="non-finite"):
         open_frames(tmp_path).read("641", 0)
+
+
+# ---- real OPV2V / V2XSet clouds: x y z rgb, the ego body, hit counts ---------------------------
+
+
+def _write_rgb_pcd(path: Path, xyz: np.ndarray, intensity: np.ndarray, ascii: bool = False) -> None:
+    """A PCD as Open3D writes OPV2V's clouds: fields ``x y z rgb``, the intensity in every
+    colour byte, the packed colour stored as float32 bits (written by hand, not by pypcd4)."""
+    byte = np.round(np.asarray(intensity) * 255).astype(np.uint32)
+    packed = ((byte << 16) | (byte << 8) | byte).astype(np.uint32).view(np.float32)
+    n = len(xyz)
+    header = (
+        "# .PCD v0.7 - Point Cloud Data file format\nVERSION 0.7\nFIELDS x y z rgb\n"
+        "SIZE 4 4 4 4\nTYPE F F F F\nCOUNT 1 1 1 1\n"
+        f"WIDTH {n}\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS {n}\n"
+    )
+    rows = np.hstack([np.asarray(xyz, dtype=np.float32), packed[:, None]]).astype("<f4")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if ascii:
+        body = "\n".join(" ".join(f"{float(v):.9g}" for v in row) for row in rows)
+        path.write_bytes((header + "DATA ascii\n" + body + "\n").encode())
+    else:
+        path.write_bytes((header + "DATA binary\n").encode() + rows.tobytes())
+
+
+def _rgb_cav(root: Path, cav: str, xyz: np.ndarray, intensity: np.ndarray, vehicles: dict) -> None:
+    _write_rgb_pcd(root / cav / "000068.pcd", xyz, intensity)
+    doc = {"lidar_pose": [0.0] * 6, "true_ego_pos": [0.0] * 6, "vehicles": vehicles}
+    (root / cav / "000068.yaml").write_text(yaml.safe_dump(doc))
+
+
+@pytest.mark.parametrize("ascii", [False, True])
+def test_rgb_intensity_is_the_red_byte(tmp_path: Path, ascii: bool) -> None:
+    xyz = np.array([[10.0, 1.0, 0.0], [-20.0, 3.0, 1.0], [5.0, -4.0, -1.0]])
+    intensity = np.array([0.2, 0.8, 1.0])
+    _write_rgb_pcd(tmp_path / "641" / "000068.pcd", xyz, intensity, ascii=ascii)
+    (tmp_path / "641" / "000068.yaml").write_text(yaml.safe_dump({"lidar_pose": [0.0] * 6}))
+    frame = open_frames(tmp_path).read("641", 0)
+    np.testing.assert_allclose(frame.points[:, 3], np.round(intensity * 255) / 255, atol=1e-6)
+    np.testing.assert_allclose(frame.points[:, :3], xyz * [1, -1, 1], atol=1e-5)
+
+
+def test_pcd_without_intensity_or_rgb_is_refused(tmp_path: Path) -> None:
+    pcd = tmp_path / "641" / "000068.pcd"
+    pcd.parent.mkdir()
+    PointCloud.from_xyz_points(np.zeros((2, 3), np.float32)).save(pcd)
+    (tmp_path / "641" / "000068.yaml").write_text(yaml.safe_dump({"lidar_pose": [0.0] * 6}))
+    with pytest.raises(FrameError, match="needs x y z and intensity or rgb") as info:
+        open_frames(tmp_path).read("641", 0)
+    assert str(pcd) in str(info.value)
+
+
+def test_ego_points_are_masked(tmp_path: Path) -> None:
+    # OpenCOOD's box: -1.95 <= x <= 2.95, -1.1 <= y <= 1.1 (any height).
+    xyz = np.array([[2.9, 1.0, 0.5], [-1.9, -1.05, -1.5], [3.0, 0.0, 0.0], [0.0, 1.2, 0.0]])
+    _rgb_cav(tmp_path, "641", xyz, np.full(4, 0.5), {})
+    frame = open_frames(tmp_path).read("641", 0)
+    np.testing.assert_allclose(frame.points[:, :2], [[3.0, 0.0], [0.0, -1.2]], atol=1e-6)
+
+
+def test_hit_counts_come_from_the_clouds(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    rng = np.random.default_rng(5)
+    # Car 900 at CARLA (20, 5) seen by 641 (at the origin) with 30 points, by 650 with 7.
+    car = _vehicle([20.0, 5.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.8], [2.2, 0.9, 0.7])
+    on_car = rng.uniform(-0.5, 0.5, (30, 3)) * [4.0, 1.6, 1.2] + [20.0, 5.0, 0.8]
+    ground = np.hstack([rng.uniform(-40, 40, (50, 2)), np.full((50, 1), -1.8)])
+    _rgb_cav(tmp_path, "641", np.vstack([on_car, ground]), np.full(80, 0.4), {900: car})
+    # 650 sits at CARLA (10, 0): the car is 10 m ahead of it.
+    other = _vehicle([10.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.8], [2.2, 0.9, 0.7])
+    doc = {"lidar_pose": [10.0, 0.0, 0.0, 0.0, 0.0, 0.0], "vehicles": {900: car, 641: other}}
+    _write_rgb_pcd(tmp_path / "650" / "000068.pcd", on_car[:7] - [10.0, 0.0, 0.0], np.ones(7))
+    (tmp_path / "650" / "000068.yaml").write_text(yaml.safe_dump(doc))
+    source = open_frames(tmp_path)
+    with caplog.at_level("WARNING"):
+        labels = {label.id: label for label in source.labels(0) or []}
+    assert labels["900"].points == {"641": 30, "650": 7}
+    # 650's own car (actor 650) is listed by nobody: the reader says so, once.
+    assert "vehicle '650'" in caplog.text and "vehicle '641'" not in caplog.text
+    caplog.clear()
+    source.labels(0)
+    assert "vehicle '650'" not in caplog.text
