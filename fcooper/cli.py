@@ -249,6 +249,13 @@ def train(
     pose_noise_deg: Annotated[
         float, typer.Option(help="Fused samples: largest IMU error sigma per angle (degrees).")
     ] = 0.0,
+    intensity_aug: Annotated[
+        float,
+        typer.Option(
+            help="Probability that each vehicle's intensity is varied in training (constant, "
+            "noise, affine, zeros): against the simulator's reflectance shortcut."
+        ),
+    ] = 0.0,
     data_root: Annotated[
         Path | None, typer.Option(help="Cache of simulated scenes (default OUT/data).")
     ] = None,
@@ -283,6 +290,7 @@ def train(
         init_weights=init_weights,
         pose_noise_m=pose_noise_m,
         pose_noise_deg=pose_noise_deg,
+        intensity_aug=intensity_aug,
         data_root=data_root,
     )
     with _progress() as progress:

@@ -11,6 +11,13 @@ Pose-noise augmentation perturbs every vehicle's *believed* pose the way GPS/IMU
 the simulator (N(0, sigma) per axis and per angle, sigma drawn uniformly up to the configured
 maximum for each sample), so the links the fusion uses are slightly wrong while the targets stay
 in the receiver's true frame: the model learns to tolerate misaligned neighbours.
+
+Intensity augmentation (``intensity_aug``: the probability, per vehicle cloud of a sample)
+replaces a cloud's intensity column the ways another sensor, another material model or
+another dataset would (:func:`vary_intensity`): a constant, uniform noise, an affine change
+with noise, or zeros. Our simulator's reflectance is a signature the detector can learn as a
+shortcut (issue #16: a constant or random intensity multiplies its false positives), which
+real LiDARs do not share.
 """
 
 from __future__ import annotations
@@ -33,7 +40,7 @@ from fcooper.geometry import (
 from fcooper.lab.samples import GroundTruth, Sample, receiver_truth
 from fcooper.model import Detector
 
-__all__ = ["TrainInput", "make_train_input"]
+__all__ = ["TrainInput", "make_train_input", "vary_intensity"]
 
 Matrix = npt.NDArray[np.float64]
 
@@ -65,6 +72,28 @@ def _augmentation(yaw: float, scale: float, mirror: bool) -> Matrix:
     return S @ pose_to_matrix([0.0, 0.0, 0.0, 0.0, 0.0, yaw]) @ M
 
 
+def vary_intensity(
+    points: npt.NDArray[np.float32], rng: np.random.Generator
+) -> npt.NDArray[np.float32]:
+    """``points (N, 4)`` with the intensity column replaced, one of four ways drawn evenly: a
+    constant ~ U(0, 1); uniform noise U(0, 1) per point; ``clip(a * i + b + noise)`` with
+    ``a`` log-uniform in [0.2, 5], ``b`` ~ U(-0.2, 0.2), Gaussian noise of sigma ~ U(0, 0.1);
+    zeros. xyz is untouched; the result is a new array in [0, 1]."""
+    out = points.copy()
+    n, way = len(points), int(rng.integers(4))
+    if way == 0:
+        out[:, 3] = rng.uniform()
+    elif way == 1:
+        out[:, 3] = rng.uniform(0.0, 1.0, n)
+    elif way == 2:
+        a = math.exp(rng.uniform(math.log(0.2), math.log(5.0)))
+        noisy = a * points[:, 3] + rng.uniform(-0.2, 0.2) + rng.normal(0.0, rng.uniform(0, 0.1), n)
+        out[:, 3] = np.clip(noisy, 0.0, 1.0)
+    else:
+        out[:, 3] = 0.0
+    return out
+
+
 def make_train_input(
     detector: Detector,
     sample: Sample,
@@ -73,9 +102,12 @@ def make_train_input(
     generator: torch.Generator,
     min_points: int,
     pose_noise: tuple[float, float] = (0.0, 0.0),
+    intensity_aug: float = 0.0,
 ) -> TrainInput:
     """The augmented spatial map and targets of ``sample`` under ``mode``; ``pose_noise`` is the
-    largest (metres, degrees) sigma of the believed-pose perturbation (fused modes only)."""
+    largest (metres, degrees) sigma of the believed-pose perturbation (fused modes only);
+    ``intensity_aug`` the probability that each vehicle's intensity is varied
+    (:func:`vary_intensity`; 0 draws nothing from ``rng``, so older runs replay exactly)."""
     point_level = mode in ("none", "raw")
     yaw = rng.uniform(-math.pi / 4, math.pi / 4)
     scale = float(rng.uniform(0.95, 1.05)) if point_level else 1.0
@@ -85,6 +117,12 @@ def make_train_input(
         k = int(rng.integers(1, len(peers) + 1))
         peers = [peers[i] for i in sorted(rng.choice(len(peers), size=k, replace=False))]
     receiver = sample.receiver
+    clouds_in = [receiver.points, *(f.points for f in peers)]
+    if intensity_aug > 0:
+        clouds_in = [
+            vary_intensity(c, rng) if rng.random() < intensity_aug else c for c in clouds_in
+        ]
+    own_points, peer_points = clouds_in[0], clouds_in[1:]
     rule = GroundTruth.OWN if not peers else GroundTruth.COOPERATIVE
     gt, ignore = receiver_truth(
         receiver,
@@ -105,16 +143,16 @@ def make_train_input(
     M = _augmentation(yaw, scale, mirror)
     moved = [M @ T for T in links]
     if point_level:
-        own = transform_points(receiver.points, M)
-        clouds = [(f.points, L) for f, L in zip(peers, moved, strict=True)]
+        own = transform_points(own_points, M)
+        clouds = list(zip(peer_points, moved, strict=True))
         spatial = fuse(detector, "points", own, clouds, generator=generator)[0]
     else:
         own_table = detector.voxel_features(
-            detector.voxelize(torch.from_numpy(transform_points(receiver.points, M)), generator)
+            detector.voxelize(torch.from_numpy(transform_points(own_points, M)), generator)
         )
         others = [
-            detector.voxel_features(detector.voxelize(torch.from_numpy(f.points), generator))
-            for f in peers
+            detector.voxel_features(detector.voxelize(torch.from_numpy(p), generator))
+            for p in peer_points
         ]
         if mode == "vff":
             tables = list(zip(others, moved, strict=True))

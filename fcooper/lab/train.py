@@ -114,6 +114,8 @@ class TrainConfig:
     # Recorded datasets (any readable layout), split into train/val by val_share.
     frames_dirs: tuple[Path, ...] = field(default=())
     val_share: float = 0.1
+    # Probability that each vehicle cloud of a sample has its intensity varied (fused_inputs).
+    intensity_aug: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("frames", "steps", "batch_size", "checkpoint_every", "val_every"):
@@ -122,6 +124,8 @@ class TrainConfig:
         if self.scenes < (0 if self.frames_dirs else 1):
             least = "0 (with frame directories)" if self.frames_dirs else "1"
             raise ConfigError(f"scenes must be >= {least}, got {self.scenes}")
+        if not 0.0 <= self.intensity_aug <= 1.0:
+            raise ConfigError(f"intensity_aug must be in [0, 1], got {self.intensity_aug}")
         if not 0.0 <= self.val_share < 1.0:
             raise ConfigError(f"val_share must be in [0, 1), got {self.val_share}")
         get_preset(self.preset)  # raises ConfigError for an unknown preset
@@ -352,7 +356,14 @@ def _optimisation_step(run: _Run, batch: list[int], epoch: int) -> dict[str, flo
     for i in batch:
         mode = config.fusion_modes[int(rng.integers(len(config.fusion_modes)))]
         item = make_train_input(
-            detector, run.train_set[i], mode, rng, gen, config.min_points, pose_noise
+            detector,
+            run.train_set[i],
+            mode,
+            rng,
+            gen,
+            config.min_points,
+            pose_noise,
+            config.intensity_aug,
         )
         maps.append(item.spatial)
         targets.append(_targets(detector, item.gt, item.ignore))

@@ -6,7 +6,7 @@ import numpy as np
 import torch
 
 from fcooper.frames import Frame, Label
-from fcooper.lab.fused_inputs import TrainInput, make_train_input
+from fcooper.lab.fused_inputs import TrainInput, make_train_input, vary_intensity
 from fcooper.lab.samples import Sample
 from fcooper.model import Detector, get_preset
 
@@ -26,12 +26,13 @@ def _sample() -> Sample:
     return Sample(receiver, empty, empty, (sender,), "hand", "hand", "vlp16", (label,))
 
 
-def _input(mode: str, noise: tuple[float, float]) -> TrainInput:
+def _input(mode: str, noise: tuple[float, float], intensity_aug: float = 0.0) -> TrainInput:
     torch.manual_seed(0)
     det = Detector(get_preset("tiny")).eval()
+    rng = np.random.default_rng(0)
     with torch.no_grad():
         return make_train_input(
-            det, _sample(), mode, np.random.default_rng(0), torch.Generator(), 5, noise
+            det, _sample(), mode, rng, torch.Generator(), 5, noise, intensity_aug
         )
 
 
@@ -46,3 +47,24 @@ def test_pose_noise_perturbs_fused_features_but_not_targets() -> None:
     torch.testing.assert_close(
         _input("none", (0.0, 0.0)).spatial, _input("none", (0.5, 2.0)).spatial
     )
+
+
+def test_vary_intensity_changes_only_intensity_within_0_1_every_way() -> None:
+    points = _car_points(8.0, 2.0, 0)
+    seen = set()
+    for seed in range(40):
+        varied = vary_intensity(points, np.random.default_rng(seed))
+        np.testing.assert_array_equal(varied[:, :3], points[:, :3])
+        assert varied.dtype == np.float32 and 0.0 <= varied[:, 3].min() <= varied[:, 3].max() <= 1
+        i = varied[:, 3]
+        seen.add("zeros" if not i.any() else "constant" if np.ptp(i) == 0 else "varied")
+        assert not np.array_equal(i, points[:, 3])
+    assert seen == {"zeros", "constant", "varied"}
+
+
+def test_intensity_augmentation_moves_the_features_not_the_targets_and_0_is_off() -> None:
+    clean, off = _input("none", (0.0, 0.0)), _input("none", (0.0, 0.0), 0.0)
+    torch.testing.assert_close(clean.spatial, off.spatial)  # 0 draws nothing: runs replay
+    varied = _input("none", (0.0, 0.0), 1.0)
+    assert not torch.equal(varied.spatial, clean.spatial)
+    torch.testing.assert_close(varied.gt, clean.gt)
