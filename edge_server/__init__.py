@@ -13,7 +13,7 @@ boxes. Modules, outside in:
   (per-vehicle token buckets), ``pipeline`` (one upload end to end, re-fusions), ``slots``
   (capture-slot waits), ``inference`` (the bounded pool), ``store`` (per-vehicle latest
   frames), ``model`` (the detector, its codec limits and the memory budget), ``metrics``
-  (Prometheus).
+  (Prometheus), ``dashboard`` (the bounded frame log behind ``GET /dashboard``).
 """
 
 __version__ = "0.1.0"

@@ -25,7 +25,7 @@ from edge_server.metrics import EdgeMetrics
 from edge_server.model import EdgeModel, load_model
 from edge_server.pipeline import FramePipeline
 from edge_server.ratelimit import RateLimiter
-from edge_server.routers import frames, health, info, metrics, vehicles
+from edge_server.routers import dashboard, frames, health, info, metrics, vehicles
 from edge_server.settings import EdgeSettings, get_settings
 from edge_server.store import MemoryStore
 
@@ -112,6 +112,6 @@ def create_app(settings: EdgeSettings | None = None, *, model: EdgeModel | None 
     app.state.metrics = edge_metrics
     app.state.edge = None
     install_error_handlers(app)
-    for module in (frames, vehicles, info, health, metrics):
+    for module in (frames, vehicles, info, health, metrics, dashboard):
         app.include_router(module.router)
     return app

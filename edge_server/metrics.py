@@ -16,6 +16,9 @@ evicts the vehicle: their number stays bounded by ``max_vehicles`` however many 
 - gauges ``fcooper_active_vehicles``, ``fcooper_queue_depth``, ``fcooper_in_flight_requests``,
   ``fcooper_store_bytes`` and the bounds ``fcooper_store_max_bytes``,
   ``fcooper_store_max_vehicles``, ``fcooper_memory_budget_bytes``.
+
+Beside the registry, ``recent`` (:class:`~edge_server.dashboard.FrameLog`) keeps the last
+minutes of frames served, bounded, for the built-in dashboard (``GET /v1/dashboard``).
 """
 
 from __future__ import annotations
@@ -23,6 +26,8 @@ from __future__ import annotations
 import contextlib
 
 from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram
+
+from edge_server.dashboard import FrameLog
 
 __all__ = ["EdgeMetrics"]
 
@@ -101,6 +106,7 @@ class EdgeMetrics:
         self.memory_budget = Gauge(
             "fcooper_memory_budget_bytes", "Configured memory budget of the edge.", registry=r
         )
+        self.recent = FrameLog()
 
     def observe_times(self, seconds: dict[str, float]) -> None:
         for stage, value in seconds.items():

@@ -211,6 +211,7 @@ class FramePipeline:
         seconds["total"] = time.perf_counter() - upload.started
         answer = _result(frame, result, seconds)
         self._count_result(result, seconds)
+        self.metrics.recent.record(answer, len(upload.body), frame.kind)
         if self.store.set_detections(frame.vehicle_id, answer):
             self._refresh(frame.vehicle_id)  # a neighbour came while this one was queued
         return answer

@@ -1,5 +1,5 @@
 """One router per resource: ``frames`` (uploads), ``vehicles`` (the store and detections),
 ``info`` (what a client negotiates), ``health`` (liveness, readiness), ``metrics``
-(Prometheus)."""
+(Prometheus), ``dashboard`` (the built-in page and its JSON)."""
 
 __all__: list[str] = []

@@ -199,4 +199,3 @@ def test_bad_option_exits_non_zero() -> None:
     result = _run("fcooper", "simulate", "--out", "/tmp/never", "--scenario", "moon")
     assert result.returncode == 1
     assert "scenario" in result.stderr and "Traceback" not in result.stderr
-
