@@ -1,0 +1,60 @@
+"""deploy/smoke.sh: compose.yaml run for real with podman (base image, build, up, health, checks,
+down). Minutes, not seconds: on a fresh 2-core machine the debootstrap base and the image build
+alone take about four, so CI runs it only when asked (FCOOPER_SMOKE=1)."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from .conftest import REPO
+
+pytestmark = pytest.mark.slow
+
+SMOKE = REPO / "deploy/smoke.sh"
+
+
+def _missing() -> str | None:
+    """Why the smoke cannot run here, or None."""
+    if os.environ.get("CI") and os.environ.get("FCOOPER_SMOKE") != "1":
+        return (
+            "CI skips the podman smoke (about 6 min cold on 2 cores: debootstrap, image build);"
+            " FCOOPER_SMOKE=1 runs it"
+        )
+    for tool, package in (("podman", "podman"), ("runc", "runc")):
+        if shutil.which(tool) is None:
+            return f"no {tool} (apt-get install {package})"
+    if not Path(sys.executable).with_name("podman-compose").exists() and not shutil.which(
+        "podman-compose"
+    ):
+        return "no podman-compose (pip install podman-compose)"
+    base = subprocess.run(
+        ["podman", "image", "exists", "localhost/fcooper-base:bookworm"], capture_output=True
+    )
+    if base.returncode != 0 and shutil.which("debootstrap") is None:
+        return "no base image localhost/fcooper-base:bookworm and no debootstrap to make one"
+    return None
+
+
+def test_the_stack_comes_up_fuses_the_fleet_and_goes_down() -> None:
+    if reason := _missing():
+        pytest.skip(reason)
+    run = subprocess.run(["bash", str(SMOKE)], capture_output=True, text=True, timeout=1200)
+    output = run.stdout + run.stderr
+    if run.returncode == 2:  # a prerequisite the script itself found missing
+        pytest.skip(run.stderr.strip().splitlines()[-1])
+    assert run.returncode == 0, output[-6000:]
+    assert "smoke: passed" in run.stdout
+    assert "with neighbours fused" in run.stdout
+    # Nothing of the run is left: no container, volume or network of its project.
+    project = "label=io.podman.compose.project=fcooper-smoke"
+    for listing in (["ps", "--all"], ["volume", "ls"], ["network", "ls"]):
+        left = subprocess.run(
+            ["podman", *listing, "--quiet", "--filter", project], capture_output=True, text=True
+        )
+        assert left.returncode == 0 and left.stdout.strip() == "", (listing, left.stdout)
