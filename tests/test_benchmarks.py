@@ -167,3 +167,16 @@ def test_link(tmp_path: Path) -> None:
     assert {r["path"] for r in out["rows"]} >= {"proxy"}
     assert all(r["measured_s"] > 0 and r["model_s"] > 0 for r in out["rows"])
     assert out["capacity"]["VFF u8"]["dsrc-6"] >= 1
+
+
+@pytest.mark.slow
+def test_domain(tmp_path: Path, data: Path) -> None:
+    absent = tmp_path / "no-real-frames"
+    out = _bench("domain", tmp_path, *TINY, "--data", str(data), "--real", str(absent))
+    rows = {(r["variant"], r["lidar"]): r for r in out["rows"] if r["data"] == "simulated"}
+    assert {v for v, _ in rows} == {"as simulated", "constant 0.5", "constant 0.29", "random",
+                                    "x 0.2", "x 5"}  # fmt: skip
+    for r in rows.values():
+        assert r["fp_per_frame"] >= 0 and 0 <= r["recall_07"] <= r["recall_05"] <= 1
+    md = (tmp_path / "domain.md").read_text()
+    assert "no frames at" in md and "## Targets" in md  # says the real rows are missing
