@@ -110,3 +110,19 @@ def test_link_checker(target: str, broken: bool) -> None:
 def test_link_extraction_skips_code() -> None:
     text = "see [a](x.md) and `[b](y.md)`\n```python\nz = [c](w)\n```\n[d]: v.md\n"
     assert links(text) == ["x.md", "v.md"]
+
+
+def test_the_readme_metric_table_is_every_metric_the_edge_exports() -> None:
+    from prometheus_client import Counter, Gauge, Histogram
+
+    from edge_server.metrics import EdgeMetrics
+
+    kinds = {Counter: "counter", Gauge: "gauge", Histogram: "histogram"}
+    exported = {
+        m._name: (kinds[type(m)], ", ".join(f"`{label}`" for label in m._labelnames))
+        for m in vars(EdgeMetrics()).values()
+        if type(m) in kinds
+    }
+    rows = re.findall(r"^\| `(fcooper_\w+)` \| (\w+) \|([^|]*)\|", README.read_text(), re.M)
+    documented = {name: (kind, labels.strip()) for name, kind, labels in rows}
+    assert documented == exported
