@@ -1,4 +1,4 @@
-"""Suite-wide settings.
+"""Suite-wide settings, and the one way tests start a real edge server.
 
 Tests use one torch thread: the models they run are small, and on a 2-core machine shared with
 the subprocesses some tests start, OpenMP's spinning threads made steps 10-20x slower.
@@ -7,7 +7,16 @@ the subprocesses some tests start, OpenMP's spinning threads made steps 10-20x s
 from __future__ import annotations
 
 import os
+import re
+import signal
+import subprocess
+import sys
+import threading
+from collections.abc import Callable, Iterator
+from contextlib import AbstractContextManager, contextmanager
+from pathlib import Path
 
+import pytest
 import torch
 from hypothesis import settings
 
@@ -18,3 +27,53 @@ torch.set_num_threads(1)
 settings.register_profile("ci", derandomize=True, print_blob=True)
 if os.environ.get("CI"):
     settings.load_profile("ci")
+
+EdgeStarter = Callable[..., AbstractContextManager[tuple[str, list[str]]]]
+
+
+@contextmanager
+def _serve_edge(keys_dir: Path, *options: str) -> Iterator[tuple[str, list[str]]]:
+    """``edge-server serve`` of this Python on a free port of 127.0.0.1, reading enrolled keys
+    from ``keys_dir``: no ``FCOOPER_EDGE_*`` of the environment, TTL 600 s, no rate limit, one
+    torch thread, then ``options``. Yields its base URL and its log lines (stderr, drained to
+    the end so the pipe never fills); stops it with SIGTERM (SIGKILL after 30 s) and checks
+    that it shut down cleanly."""
+    env = {k: v for k, v in os.environ.items() if not k.startswith("FCOOPER_EDGE")}
+    command = [sys.executable, "-c", "from edge_server.cli import main; main()", "serve"]
+    command += ["--port", "0", "--keys-dir", str(keys_dir), "--ttl", "600"]
+    command += ["--rate-limit-hz", "0", "--torch-threads", "1", *options]
+    process = subprocess.Popen(command, stderr=subprocess.PIPE, text=True, env=env)
+    log: list[str] = []
+    url: list[str] = []
+    started = threading.Event()
+
+    def read() -> None:
+        assert process.stderr is not None
+        for line in process.stderr:
+            log.append(line)
+            if match := re.search(r"running on (http://127\.0\.0\.1:\d+)", line):
+                url.append(match.group(1))
+                started.set()
+        started.set()
+
+    reader = threading.Thread(target=read, daemon=True)
+    reader.start()
+    try:
+        assert started.wait(120) and url, "".join(log)
+        yield url[0], log
+    finally:
+        process.terminate()
+        try:
+            process.wait(30)
+        except subprocess.TimeoutExpired:
+            process.kill()
+            process.wait(10)
+        reader.join(10)
+    # uvicorn shuts down cleanly on SIGTERM, then re-raises it: the exit is the signal's.
+    assert process.returncode in (0, -signal.SIGTERM), "".join(log[-20:])
+
+
+@pytest.fixture(scope="session")
+def serve_edge() -> EdgeStarter:
+    """``with serve_edge(keys_dir, "--slot-wait", "0.5") as (url, log):`` a real edge server."""
+    return _serve_edge

@@ -5,11 +5,6 @@ tests/edge_server/test_end_to_end.py."""
 from __future__ import annotations
 
 import itertools
-import os
-import re
-import subprocess
-import sys
-import threading
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -23,6 +18,8 @@ from fcooper.model.weights import SHIPPED_WEIGHTS, load_detector
 from fcooper.signing import HEADERS, generate_keys, load_private_key, sign_frame
 from fcooper.sim import SimConfig, simulate_frames
 from fcooper.vehicle import extract
+
+from ..conftest import EdgeStarter
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -64,7 +61,7 @@ class Edge:
 
 
 @pytest.fixture(scope="session")
-def edge(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Edge]:
+def edge(tmp_path_factory: pytest.TempPathFactory, serve_edge: EdgeStarter) -> Iterator[Edge]:
     loaded = load_detector(SHIPPED_WEIGHTS)
     config = SimConfig(scenario="multi-lane", vehicles=2, frames=1, lidar="vlp16", seed=20_000)
     _, frames, _ = next(iter(simulate_frames(config)))
@@ -78,32 +75,5 @@ def edge(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Edge]:
         pose = tuple(float(v) for v in frame.pose)
         payloads[vid] = (pose, extract(loaded.detector, frame.points, "voxel").payload)
 
-    env = {k: v for k, v in os.environ.items() if not k.startswith("FCOOPER_EDGE")}
-    command = [
-        *(sys.executable, "-c", "from edge_server.cli import main; main()", "serve"),
-        *("--port", "0", "--keys-dir", str(root / "enrolled")),
-        *("--slot-wait", "0.2", "--ttl", "600", "--rate-limit-hz", "0", "--torch-threads", "1"),
-    ]
-    process = subprocess.Popen(command, stderr=subprocess.PIPE, text=True, env=env)
-    log: list[str] = []
-    url: list[str] = []
-    started = threading.Event()
-
-    def read() -> None:
-        assert process.stderr is not None
-        for line in process.stderr:  # drained to the end, so the pipe never fills
-            log.append(line)
-            if match := re.search(r"running on (http://127\.0\.0\.1:\d+)", line):
-                url.append(match.group(1))
-                started.set()
-        started.set()
-
-    reader = threading.Thread(target=read, daemon=True)
-    reader.start()
-    try:
-        assert started.wait(120) and url, "".join(log)
-        yield Edge(url[0], loaded.model_id, payloads, keys, log)
-    finally:
-        process.terminate()
-        process.wait(30)
-        reader.join(10)
+    with serve_edge(root / "enrolled", "--slot-wait", "0.2") as (url, log):
+        yield Edge(url, loaded.model_id, payloads, keys, log)

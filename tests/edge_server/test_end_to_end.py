@@ -8,12 +8,6 @@ are found by VFF and SFF with the neighbour, and not without it.
 from __future__ import annotations
 
 import itertools
-import os
-import re
-import signal
-import subprocess
-import sys
-import threading
 import time
 from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
@@ -34,6 +28,8 @@ from fcooper.model.weights import SHIPPED_WEIGHTS, LoadedWeights, load_detector
 from fcooper.signing import HEADERS, generate_keys, load_private_key, sign_frame
 from fcooper.sim import SimConfig, simulate_frames
 from fcooper.vehicle import extract
+
+from ..conftest import EdgeStarter
 
 pytestmark = pytest.mark.slow
 
@@ -100,54 +96,13 @@ def scene(tmp_path_factory: pytest.TempPathFactory) -> Scene:
 
 
 @pytest.fixture(scope="module")
-def server(scene: Scene, tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
+def server(
+    scene: Scene, tmp_path_factory: pytest.TempPathFactory, serve_edge: EdgeStarter
+) -> Iterator[str]:
     """``edge-server serve`` on a free port of 127.0.0.1; its base URL."""
     keys_dir = next(iter(tmp_path_factory.getbasetemp().glob("e2e-keys*"))) / "enrolled"
-    env = {k: v for k, v in os.environ.items() if not k.startswith("FCOOPER_EDGE")}
-    command = [
-        sys.executable,
-        "-c",
-        "from edge_server.cli import main; main()",
-        "serve",
-        "--port",
-        "0",
-        "--keys-dir",
-        str(keys_dir),
-        "--slot-wait",
-        str(SLOT_WAIT),
-        "--ttl",
-        "600",
-        "--rate-limit-hz",
-        "0",
-        "--torch-threads",
-        "1",
-    ]
-    process = subprocess.Popen(command, stderr=subprocess.PIPE, text=True, env=env)
-    assert process.stderr is not None
-    log: list[str] = []
-    url: list[str] = []
-    started = threading.Event()
-
-    def read() -> None:
-        assert process.stderr is not None
-        for line in process.stderr:  # drained to the end, so the pipe never fills
-            log.append(line)
-            if match := re.search(r"running on (http://127\.0\.0\.1:\d+)", line):
-                url.append(match.group(1))
-                started.set()
-        started.set()
-
-    reader = threading.Thread(target=read, daemon=True)
-    reader.start()
-    try:
-        assert started.wait(120) and url, "".join(log)
-        yield url[0]
-    finally:
-        process.terminate()
-        process.wait(30)
-        reader.join(10)
-    # uvicorn shuts down cleanly on SIGTERM, then re-raises it: the exit is the signal's.
-    assert process.returncode in (0, -signal.SIGTERM), "".join(log[-20:])
+    with serve_edge(keys_dir, "--slot-wait", str(SLOT_WAIT)) as (url, _):
+        yield url
 
 
 @pytest.fixture

@@ -7,13 +7,9 @@ vehicle_client`` subprocesses against it, as a user would run it.
 
 from __future__ import annotations
 
-import os
-import re
-import signal
 import socket
 import subprocess
 import sys
-import threading
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -22,6 +18,8 @@ import pytest
 
 from fcooper.signing import generate_keys
 from fcooper.sim import SimConfig, simulate
+
+from ..conftest import EdgeStarter
 
 VEHICLES = ("car0", "car1", "car2")
 
@@ -59,54 +57,10 @@ def free_port() -> int:
 
 
 @pytest.fixture(scope="session")
-def edge(fleet: Fleet) -> Iterator[str]:
+def edge(fleet: Fleet, serve_edge: EdgeStarter) -> Iterator[str]:
     """A real ``edge-server serve`` on a free port; its base URL."""
-    env = {k: v for k, v in os.environ.items() if not k.startswith("FCOOPER_EDGE")}
-    command = [
-        sys.executable,
-        "-c",
-        "from edge_server.cli import main; main()",
-        "serve",
-        "--port",
-        "0",
-        "--keys-dir",
-        str(fleet.enrolled),
-        "--slot-wait",
-        "0.5",
-        "--ttl",
-        "600",
-        "--rate-limit-hz",
-        "0",
-        "--torch-threads",
-        "1",
-    ]
-    process = subprocess.Popen(command, stderr=subprocess.PIPE, text=True, env=env)
-    log: list[str] = []
-    url: list[str] = []
-    started = threading.Event()
-
-    def read() -> None:
-        assert process.stderr is not None
-        for line in process.stderr:  # drained to the end, so the pipe never fills
-            log.append(line)
-            if match := re.search(r"running on (http://127\.0\.0\.1:\d+)", line):
-                url.append(match.group(1))
-                started.set()
-        started.set()
-
-    reader = threading.Thread(target=read, daemon=True)
-    reader.start()
-    try:
-        assert started.wait(120) and url, "".join(log)
-        yield url[0]
-    finally:
-        process.send_signal(signal.SIGTERM)
-        try:
-            process.wait(30)
-        except subprocess.TimeoutExpired:
-            process.kill()
-            process.wait(10)
-        reader.join(10)
+    with serve_edge(fleet.enrolled, "--slot-wait", "0.5") as (url, _):
+        yield url
 
 
 def client_command(*args: str) -> list[str]:
