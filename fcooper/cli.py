@@ -125,7 +125,7 @@ def simulate(
 @app.command()
 def inspect(
     directory: Annotated[
-        Path, typer.Argument(help="A frame directory (own layout, KITTI velodyne/ or OPV2V).")
+        Path, typer.Argument(help="A frame directory: own layout, KITTI, OPV2V/V2XSet, DAIR-V2X.")
     ],
     frame: Annotated[
         int | None, typer.Option(help="Frame index to draw (default: the first).")
