@@ -64,7 +64,7 @@ from fcooper.lab.machine import (
     write_results,
 )
 from fcooper.model.weights import SHIPPED_WEIGHTS, LoadedWeights, load_detector
-from fcooper.signing import HEADERS, generate_keys, load_private_key, sign_frame
+from fcooper.signing import generate_keys, load_private_key, upload_headers
 from fcooper.sim import SimConfig, simulate_frames
 from fcooper.vehicle import extract
 
@@ -177,14 +177,7 @@ def signed_upload(
     seq = round(t)
     frame = WireFrame(vehicle.vehicle_id, seq, t, pose, model_id, capture.payload)
     body = encode(frame, compression="zstd", dtype=DTYPE)
-    headers = {
-        "Content-Encoding": "zstd",
-        "Content-Type": "application/octet-stream",
-        HEADERS.vehicle: vehicle.vehicle_id,
-        HEADERS.seq: str(seq),
-        HEADERS.time: repr(t),
-        HEADERS.signature: sign_frame(vehicle.key, vehicle.vehicle_id, seq, t, body),
-    }
+    headers = upload_headers(vehicle.key, vehicle.vehicle_id, seq, t, body)
     return Upload(vehicle.vehicle_id, slot, t, delay_s, body, headers)
 
 

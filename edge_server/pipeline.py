@@ -52,10 +52,6 @@ from edge_server.settings import EdgeSettings
 from edge_server.slots import SlotBoard, fusable, missing_neighbours
 from edge_server.store import StoredFrame, VehicleStore
 from fcooper.codec import (
-    BoxesPayload,
-    PointsPayload,
-    SpatialPayload,
-    VoxelPayload,
     WireFrame,
     decode,
 )
@@ -93,18 +89,6 @@ def fusion_settings(settings: EdgeSettings) -> FusionSettings:
         settings.pose_gate,
         settings.max_neighbours,
     )
-
-
-def _elements(frame: WireFrame) -> int:
-    payload = frame.payload
-    if isinstance(payload, VoxelPayload):
-        return len(payload.coords)
-    if isinstance(payload, SpatialPayload):
-        return len(payload.cells)
-    if isinstance(payload, PointsPayload):
-        return len(payload.points)
-    assert isinstance(payload, BoxesPayload)
-    return len(payload.boxes)
 
 
 def _rounded(values: npt.NDArray[np.floating] | torch.Tensor) -> list[Any]:
@@ -329,7 +313,7 @@ class FramePipeline:
         if inflated is not None:
             m.decompressed_bytes.labels(kind, vid).inc(inflated)
         m.frame_bytes.labels(kind).observe(len(upload.body))
-        m.elements.labels(kind).observe(_elements(frame))
+        m.elements.labels(kind).observe(frame.payload.elements)
 
     def _count_result(self, result: EdgeResult, seconds: dict[str, float]) -> None:
         m = self.metrics

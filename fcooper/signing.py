@@ -40,6 +40,7 @@ __all__ = [
     "load_public_key",
     "sign_frame",
     "signed_message",
+    "upload_headers",
     "verify_frame",
 ]
 
@@ -73,6 +74,30 @@ def sign_frame(key: Ed25519PrivateKey, vehicle_id: str, seq: int, t: float, body
     """The base64 signature header value of one frame."""
     signature = key.sign(signed_message(vehicle_id, seq, t, body))
     return base64.b64encode(signature).decode("ascii")
+
+
+def upload_headers(
+    key: Ed25519PrivateKey | None,
+    vehicle_id: str,
+    seq: int,
+    t: float,
+    body: bytes,
+    compression: str = "zstd",
+) -> dict[str, str]:
+    """The HTTP headers of one upload of the compressed ``body`` (docs/edge.md): its
+    Content-Encoding and type, :data:`HEADERS` vehicle, seq and capture time (``repr``: reads
+    back to the same float64) and, with ``key``, the signature (None: an unsigned frame, which
+    only an edge run with signatures switched off takes)."""
+    headers = {
+        "Content-Encoding": compression,
+        "Content-Type": "application/octet-stream",
+        HEADERS.vehicle: vehicle_id,
+        HEADERS.seq: str(seq),
+        HEADERS.time: repr(t),
+    }
+    if key is not None:
+        headers[HEADERS.signature] = sign_frame(key, vehicle_id, seq, t, body)
+    return headers
 
 
 def verify_frame(

@@ -25,7 +25,6 @@ from typing import Any
 import httpx
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 
-from fcooper.codec import BoxesPayload, Payload, PointsPayload, SpatialPayload, VoxelPayload
 from fcooper.frames import Frame, FrameSource
 from fcooper.model.weights import LoadedWeights
 from fcooper.vehicle import Extraction, extract
@@ -67,19 +66,6 @@ def extract_frame(
         foreground=config.foreground,
     )
     return Prepared(frame, ex, time.perf_counter() - read, read - start)
-
-
-def elements(payload: Payload) -> int:
-    """Voxels, BEV cells, points or boxes a payload carries."""
-    if isinstance(payload, VoxelPayload):
-        return len(payload.coords)
-    if isinstance(payload, SpatialPayload):
-        return len(payload.cells)
-    if isinstance(payload, PointsPayload):
-        return len(payload.points)
-    if isinstance(payload, BoxesPayload):
-        return len(payload.boxes)
-    raise TypeError(type(payload).__name__)
 
 
 @dataclass
@@ -316,7 +302,7 @@ class Fleet:
         if ex.detections is not None:  # late fusion: own boxes come with the payload
             record.alone_boxes = ex.detections.boxes.double().tolist()
             record.alone_scores = ex.detections.scores.double().tolist()
-        record.elements = elements(ex.payload)
+        record.elements = ex.payload.elements
         progress.state = "upload"
         sending = time.perf_counter()
         sent = await uploader.send(ex.payload, record.t, _pose(prepared.frame))

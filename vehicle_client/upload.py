@@ -22,7 +22,7 @@ import httpx
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 
 from fcooper.codec import Payload, WireFrame, encode
-from fcooper.signing import HEADERS, sign_frame
+from fcooper.signing import upload_headers
 from vehicle_client.errors import Action, UnreachableError, action_for
 from vehicle_client.link import link_times
 
@@ -98,16 +98,7 @@ class Uploader:
         """The body and headers of one frame."""
         frame = WireFrame(self.vehicle_id, seq, t, pose, self.model_id, payload)
         body = encode(frame, compression=self.compression, dtype=self.dtype)
-        headers = {
-            "Content-Encoding": self.compression,
-            "Content-Type": "application/octet-stream",
-            HEADERS.vehicle: self.vehicle_id,
-            HEADERS.seq: str(seq),
-            HEADERS.time: repr(t),
-        }
-        if self.key is not None:
-            headers[HEADERS.signature] = sign_frame(self.key, self.vehicle_id, seq, t, body)
-        return body, headers
+        return body, upload_headers(self.key, self.vehicle_id, seq, t, body, self.compression)
 
     async def send(self, payload: Payload, t: float, pose: Pose) -> Sent:
         """Upload one frame, retrying transient failures; never raises for a refusal (the

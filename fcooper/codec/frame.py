@@ -54,6 +54,11 @@ class VoxelPayload:
 
     kind: ClassVar[str] = "voxel"
 
+    @property
+    def elements(self) -> int:
+        """The voxels it carries."""
+        return len(self.coords)
+
     @classmethod
     def from_features(cls, table: VoxelFeatures, grid: VoxelGrid) -> VoxelPayload:
         """The payload of a vehicle's voxel table (any device; copied to host memory)."""
@@ -97,6 +102,11 @@ class SpatialPayload:
     num_channels: int
 
     kind: ClassVar[str] = "spatial"
+
+    @property
+    def elements(self) -> int:
+        """The BEV cells it carries."""
+        return len(self.cells)
 
     @classmethod
     def from_map(
@@ -160,6 +170,11 @@ class PointsPayload:
 
     kind: ClassVar[str] = "points"
 
+    @property
+    def elements(self) -> int:
+        """The points it carries."""
+        return len(self.points)
+
 
 @dataclass(frozen=True, eq=False)
 class BoxesPayload:
@@ -173,6 +188,11 @@ class BoxesPayload:
     scores: FloatArray
 
     kind: ClassVar[str] = "boxes"
+
+    @property
+    def elements(self) -> int:
+        """The boxes it carries."""
+        return len(self.boxes)
 
     @classmethod
     def from_detections(cls, detections: Detections) -> BoxesPayload:

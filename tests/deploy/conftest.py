@@ -15,7 +15,7 @@ from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 
 from fcooper.codec import Payload, WireFrame, encode
 from fcooper.model.weights import SHIPPED_WEIGHTS, load_detector
-from fcooper.signing import HEADERS, generate_keys, load_private_key, sign_frame
+from fcooper.signing import generate_keys, load_private_key, upload_headers
 from fcooper.sim import SimConfig, simulate_frames
 from fcooper.vehicle import extract
 
@@ -44,13 +44,7 @@ class Edge:
             for vid, (pose, payload) in self.payloads.items():
                 seq = next(self.seqs)
                 body = encode(WireFrame(vid, seq, t, pose, self.model_id, payload))
-                headers = {
-                    "Content-Encoding": "zstd",
-                    HEADERS.vehicle: vid,
-                    HEADERS.seq: str(seq),
-                    HEADERS.time: repr(t),
-                    HEADERS.signature: sign_frame(self.keys[vid], vid, seq, t, body),
-                }
+                headers = upload_headers(self.keys[vid], vid, seq, t, body)
                 answer = client.post("/v1/frames", content=body, headers=headers)
                 assert answer.status_code == 200, answer.text
                 answers.append(answer.json())

@@ -21,7 +21,7 @@ from edge_server.settings import EdgeSettings
 from fcooper.codec import Payload, WireFrame, encode
 from fcooper.model import Detector, get_preset
 from fcooper.model.weights import LoadedWeights, load_detector, save_weights
-from fcooper.signing import HEADERS, generate_keys, load_private_key, sign_frame
+from fcooper.signing import generate_keys, load_private_key, upload_headers
 from fcooper.vehicle import extract
 
 VEHICLES = ("car0", "car1", "car2", "car3")
@@ -109,14 +109,7 @@ class Fleet:
         signer: str | None = None,
         encoding: str = "zstd",
     ) -> dict[str, str]:
-        key = self.private[signer or vid]
-        return {
-            "Content-Encoding": encoding,
-            HEADERS.vehicle: vid,
-            HEADERS.seq: str(seq),
-            HEADERS.time: repr(t),
-            HEADERS.signature: sign_frame(key, vid, seq, t, body),
-        }
+        return upload_headers(self.private[signer or vid], vid, seq, t, body, encoding)
 
     def upload(self, vid: str, seq: int, t: float, **kw: Any) -> dict[str, Any]:
         """``client.post("/v1/frames", **fleet.upload(...))`` arguments for a valid frame."""

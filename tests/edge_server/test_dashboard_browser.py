@@ -30,7 +30,7 @@ from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 
 from fcooper.codec import WireFrame, encode
 from fcooper.model.weights import SHIPPED_WEIGHTS, load_detector
-from fcooper.signing import HEADERS, generate_keys, load_private_key, sign_frame
+from fcooper.signing import generate_keys, load_private_key, upload_headers
 from fcooper.sim import SimConfig, simulate_frames
 from fcooper.vehicle import extract
 
@@ -79,13 +79,7 @@ class Fleet:
     def upload(self, client: httpx.Client, vid: str, seq: int, t: float) -> httpx.Response:
         w = self.wires[vid]
         body = encode(WireFrame(vid, seq, t, w.pose, w.model, w.payload))
-        headers = {
-            "Content-Encoding": "zstd",
-            HEADERS.vehicle: vid,
-            HEADERS.seq: str(seq),
-            HEADERS.time: repr(t),
-            HEADERS.signature: sign_frame(self.keys[vid], vid, seq, t, body),
-        }
+        headers = upload_headers(self.keys[vid], vid, seq, t, body)
         return client.post("/v1/frames", content=body, headers=headers)
 
 

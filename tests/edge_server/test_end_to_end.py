@@ -25,7 +25,7 @@ from fcooper.codec import WireFrame, encode
 from fcooper.frames import Frame
 from fcooper.geometry import bev_iou, invert, pose_to_matrix, transform_boxes
 from fcooper.model.weights import SHIPPED_WEIGHTS, LoadedWeights, load_detector
-from fcooper.signing import HEADERS, generate_keys, load_private_key, sign_frame
+from fcooper.signing import HEADERS, generate_keys, load_private_key, sign_frame, upload_headers
 from fcooper.sim import SimConfig, simulate_frames
 from fcooper.vehicle import extract
 
@@ -51,13 +51,7 @@ class Scene:
         pose = tuple(float(v) for v in frame.pose)
         wire = WireFrame(vid, seq, t, pose, self.loaded.model_id, payload)  # type: ignore[arg-type]
         body = encode(wire)
-        headers = {
-            "Content-Encoding": "zstd",
-            HEADERS.vehicle: vid,
-            HEADERS.seq: str(seq),
-            HEADERS.time: repr(t),
-            HEADERS.signature: sign_frame(self.keys[vid], vid, seq, t, body),
-        }
+        headers = upload_headers(self.keys[vid], vid, seq, t, body)
         return client.post("/v1/frames", content=body, headers=headers)
 
     def found(self, answer: dict[str, Any]) -> int:

@@ -748,3 +748,12 @@ def test_encoding_is_deterministic_and_pure(dtype: str, compression: str) -> Non
         payload.cells[shuffled], payload.features[shuffled], payload.channels, (16, 8), 6
     )
     assert encode(_frame(other), compression=compression, dtype=dtype) == first
+
+
+def test_a_payload_counts_what_it_carries() -> None:
+    rows = np.zeros((5, 3), np.int64)
+    assert VoxelPayload(rows, np.zeros((5, 2), np.float32), (4, 4, 2)).elements == 5
+    cells = SpatialPayload(rows[:3, :2], np.zeros((3, 1), np.float32), np.arange(1), (4, 4), 8)
+    assert cells.elements == 3
+    assert PointsPayload(np.zeros((7, 4), np.float32)).elements == 7
+    assert BoxesPayload(np.zeros((0, 7), np.float32), np.zeros(0, np.float32)).elements == 0

@@ -9,11 +9,13 @@ import pytest
 
 from fcooper.errors import SignatureError
 from fcooper.signing import (
+    HEADERS,
     generate_keys,
     load_private_key,
     load_public_key,
     sign_frame,
     signed_message,
+    upload_headers,
     verify_frame,
 )
 
@@ -63,3 +65,15 @@ def test_the_message_layout_is_fixed() -> None:
         signed_message("ab", -1, 0.5, b"")
     with pytest.raises(SignatureError):
         signed_message("ab", 1, float("nan"), b"")
+
+
+def test_upload_headers_carry_the_claim_and_a_signature_that_verifies(tmp_path: Path) -> None:
+    pair = generate_keys(tmp_path / "car0.key")
+    key, public = load_private_key(pair.private), load_public_key(pair.public)
+    body, t = b"\x28\xb5\x2f\xfd frame", 0.1 + 0.2  # a float that needs every digit
+    headers = upload_headers(key, "car0", 7, t, body, "gzip")
+    assert headers["Content-Encoding"] == "gzip"
+    assert (headers[HEADERS.vehicle], int(headers[HEADERS.seq])) == ("car0", 7)
+    assert float(headers[HEADERS.time]) == t
+    verify_frame(public, headers[HEADERS.signature], "car0", 7, t, body)
+    assert HEADERS.signature not in upload_headers(None, "car0", 7, t, body)
