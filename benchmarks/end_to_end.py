@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import json
 import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -24,8 +23,10 @@ from typing import Any
 from load import edge_server, make_keys, server_info
 
 from fcooper.errors import FCooperError
+from fcooper.lab.demo import CLIENT, program
 from fcooper.lab.machine import benchmark_options, machine_info, run_benchmark, write_results
 from fcooper.model.weights import SHIPPED_WEIGHTS
+from fcooper.sim import SimConfig, simulate
 
 # --- configuration -------------------------------------------------------------------------
 WEIGHTS = SHIPPED_WEIGHTS
@@ -58,21 +59,9 @@ OUT = Path(__file__).parent / "results" / "end_to_end"
 # -------------------------------------------------------------------------------------------
 
 
-def _bin(name: str) -> str:
-    exe = Path(sys.executable).with_name(name)
-    return str(exe) if exe.exists() else name
-
-
-def _simulate(out: Path, captures: int) -> None:
-    command = [_bin("fcooper"), "simulate", "--out", str(out), "--scenario", "multi-lane"]
-    command += ["--lidar", "vlp16", "--vehicles", "3", "--frames", str(captures)]
-    command += ["--seed", str(SEED)]
-    subprocess.run(command, check=True, capture_output=True)
-
-
 def _replay(scene: Path, url: str, keys: Path, link: str, report: Path) -> dict[str, Any]:
     """``vehicle-client`` over ``link``; its JSON report."""
-    command = [_bin("vehicle-client"), "--frames", str(scene), "--server", url]
+    command = [*program(*CLIENT), "--frames", str(scene), "--server", url]
     command += ["--link", link, "--keys-dir", str(keys), "--mode", MODE, "--dtype", DTYPE]
     command += ["--report", str(report), "--no-live"]
     done = subprocess.run(command, capture_output=True, text=True, check=False)
@@ -91,7 +80,10 @@ def main() -> None:
     with tempfile.TemporaryDirectory(prefix="fcooper-e2e-") as tmp:
         work = Path(tmp)
         scene = work / "scene"
-        _simulate(scene, args.captures)
+        config = SimConfig(
+            scenario="multi-lane", vehicles=3, frames=args.captures, lidar="vlp16", seed=SEED
+        )
+        simulate(config, scene)
         vehicles = sorted(p.name for p in scene.iterdir() if p.is_dir() and p.name != "labels")
         make_keys(vehicles, work / "keys", work / "enrolled")
         settings = {"slot_wait": args.slot_wait_ms / 1e3}

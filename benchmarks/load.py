@@ -56,6 +56,7 @@ from prometheus_client.parser import text_string_to_metric_families
 from fcooper.codec import Payload, WireFrame, decode, encode
 from fcooper.edge import FusionSettings, fuse_and_detect
 from fcooper.errors import FCooperError
+from fcooper.lab.demo import EDGE, program
 from fcooper.lab.machine import (
     StepLog,
     benchmark_options,
@@ -286,8 +287,7 @@ def _die_with_parent() -> None:
 
 def serve_command() -> list[str]:
     """``edge-server serve``, beside this Python if installed there."""
-    exe = Path(sys.executable).with_name("edge-server")
-    return [str(exe) if exe.exists() else "edge-server", "serve"]
+    return [*program(*EDGE), "serve"]
 
 
 def serve_env(port: int, keys_dir: Path, weights: Path, **settings: object) -> dict[str, str]:
