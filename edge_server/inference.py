@@ -67,8 +67,8 @@ class InferencePool:
         self.job_seconds: float | None = None  # moving average of one job's run time
         self._executor = ThreadPoolExecutor(workers, thread_name_prefix="fcooper-infer")
         self._spare = ThreadPoolExecutor(1, thread_name_prefix="fcooper-refuse")
-        self._spare_busy = False
-        self._spare_task: asyncio.Future[None] | None = None  # held: the loop keeps weak refs
+        # The background job running on the spare thread (held: the loop keeps weak refs).
+        self._spare_task: asyncio.Future[None] | None = None
         self._pending = 0  # submitted and not finished (running + waiting)
         # key -> (start, done, when first asked for)
         self._background: OrderedDict[str, tuple[Start, Done, float]] = OrderedDict()
@@ -122,11 +122,10 @@ class InferencePool:
         self._kick()
 
     def _kick(self) -> None:
-        while self._background and not self._spare_busy and self.depth == 0:
+        while self._background and self._spare_task is None and self.depth == 0:
             _, (start, done, asked) = self._background.popitem(last=False)
             job = start()
             if job is not None:
-                self._spare_busy = True
                 self._spare_task = asyncio.ensure_future(self._spare_run(job, asked, done))
 
     async def _spare_run(self, job: Callable[[], Any], asked: float, done: Done) -> None:
@@ -141,7 +140,7 @@ class InferencePool:
         else:
             done((result, waited))
         finally:
-            self._spare_busy = False
+            self._spare_task = None
             self._kick()
 
     async def _submit(self, job: Callable[[], T]) -> tuple[T, float]:
