@@ -5,7 +5,9 @@ first ``scenes`` seeds in the split's range (:func:`fcooper.sim.split_seeds`). T
 out round-robin over *all* known pairs (``SCENARIOS x LIDARS``), so scene ``j`` of a pair always
 has the same seed, whatever ``scenes`` is and whichever pairs a run selects. :func:`scene_set`
 simulates missing scenes into
-``root/<split>/<scenario>-<lidar>-s<seed>-v<vehicles>-f<frames>[-noise...][-<rate>hz]``
+``root/sim<version>/<split>/<scenario>-<lidar>-s<seed>-v<vehicles>-f<frames>[-noise...][-<rate>hz]``
+(``version`` is :data:`fcooper.sim.SIM_VERSION`: scenes of an older simulator are never read;
+delete their ``sim<n>`` folders to reclaim the space)
 (written under a temporary name and renamed when complete, so an interrupted run never leaves
 a half scene behind) and indexes every (capture, receiver) pair. Samples are read from disk on
 demand.
@@ -29,7 +31,7 @@ from pathlib import Path
 from fcooper.errors import ConfigError
 from fcooper.frames import FrameSource, open_frames
 from fcooper.lab.samples import GroundTruth, Sample, make_samples
-from fcooper.sim import LIDARS, SCENARIOS, SimConfig, simulate, split_seeds
+from fcooper.sim import LIDARS, SCENARIOS, SIM_VERSION, SimConfig, simulate, split_seeds
 from fcooper.voxel import VoxelGrid
 
 __all__ = [
@@ -75,7 +77,7 @@ class DataSpec:
     rate_hz: float = 1.0
 
     def directory(self, split: str, config: SimConfig) -> Path:
-        """Where the scene of ``config`` is cached."""
+        """Where the scene of ``config`` is cached (under this simulator's generation)."""
         name = (
             f"{config.scenario}-{config.lidar}-s{config.seed}-v{config.vehicles}-f{config.frames}"
         )
@@ -83,7 +85,7 @@ class DataSpec:
             name += f"-noise{config.pose_noise_m:g}m{config.pose_noise_deg:g}deg"
         if config.rate_hz != 1.0:
             name += f"-{config.rate_hz:g}hz"
-        return self.root / split / name
+        return self.root / f"sim{SIM_VERSION}" / split / name
 
     def configs(self, split: str) -> list[SimConfig]:
         """The simulator configurations of ``split``, in a fixed order."""

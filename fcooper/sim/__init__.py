@@ -23,7 +23,7 @@ and ``meshes`` (shapes), ``scenery`` (unlabelled props), ``world`` (a scene at o
 ``lidar`` (sensor models), ``scan`` and ``raycast`` (Embree ray casting), ``splits`` (seeds).
 """
 
-from fcooper.sim.config import LIDARS, SCENARIOS, SimConfig
+from fcooper.sim.config import LIDARS, SCENARIOS, SIM_VERSION, SimConfig
 from fcooper.sim.lidar import HDL64, VLP16, LidarModel, lidar_model
 from fcooper.sim.raycast import RayCaster
 from fcooper.sim.scan import Scan, scan
@@ -39,6 +39,7 @@ __all__ = [
     "LABEL_RADIUS_M",
     "LIDARS",
     "SCENARIOS",
+    "SIM_VERSION",
     "SPLITS",
     "VEHICLE_CLASSES",
     "VLP16",

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 from fcooper.errors import ConfigError
 
-__all__ = ["LIDARS", "MAX_VEHICLES", "MIN_VEHICLES", "SCENARIOS", "SimConfig"]
+__all__ = ["LIDARS", "MAX_VEHICLES", "MIN_VEHICLES", "SCENARIOS", "SIM_VERSION", "SimConfig"]
 
 #: The paper's three test scenarios (§4.2), in the order their layouts are documented.
 SCENARIOS: tuple[str, ...] = ("multi-lane", "intersection", "parking-lot")
@@ -20,6 +20,11 @@ SCENARIOS: tuple[str, ...] = ("multi-lane", "intersection", "parking-lot")
 LIDARS: tuple[str, ...] = ("vlp16", "hdl64")
 MIN_VEHICLES = 2
 MAX_VEHICLES = 5
+#: The simulator's generation: raised whenever the scene a configuration produces changes (new
+#: props, materials, return model, ...). Caches of simulated scenes key on it, so a newer
+#: simulator never trains or evaluates on scenes an older one wrote.
+#: 1: flat streets of issue #2; 2: street clutter, kerbs and verges, materials (issue #16).
+SIM_VERSION = 2
 
 
 def _check_int(name: str, value: object, low: int, high: int | None) -> None:

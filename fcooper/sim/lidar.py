@@ -14,14 +14,19 @@ the order a real spinning sensor emits its returns in.
   (~0.173 deg, KITTI's ~10 Hz spin), 120 m range.
 
 Both are mounted 1.73 m above the ground (KITTI's HDL-64E height; a roof-mounted VLP-16 on a
-sedan sits at about the same height). Range noise is Gaussian (sigma 2 cm, the VLP-16
-datasheet's "+-3 cm typical" accuracy); a random 2 % of returns drop out (dark or specular
-surfaces, not modelled geometrically); intensity follows a CARLA-style model, see
-:func:`fcooper.sim.scan.scan`.
+sedan sits at about the same height). The return model's numbers (what a surface must send back
+to be detected, range noise, intensity) are fields of :class:`LidarModel`; how they are used is
+described in :mod:`fcooper.sim.scan`. Defaults: range noise sigma 2 cm (the VLP-16 datasheet's
+"+-3 cm typical" accuracy) + 0.1 % of the range + a beam-footprint term at grazing incidence
+(2 mrad divergence for the HDL-64E, 3 mrad for the VLP-16); a return is detected with 50 %
+probability when its signal ``reflectivity * cos(incidence) ** gloss * (10 m / r) ** 2`` is
+``9e-4`` (rough asphalt 0.12 seen from 1.73 m at ~50 m; black paint head-on at ~80 m, at 70 deg
+incidence ~25 m), and a random 1 % of returns is lost besides.
 """
 
 from __future__ import annotations
 
+import zlib
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -41,9 +46,16 @@ class LidarModel:
     n_azimuth:      firings per revolution (azimuth step = 360 / n_azimuth degrees).
     max_range_m, min_range_m: returns outside ``[min, max]`` are dropped.
     mount_height_m: height of the optical centre above the ground when on a car.
-    range_sigma_m:  Gaussian range noise, metres.
+    range_sigma_m:  Gaussian range noise at zero range and normal incidence, metres.
+    range_sigma_per_m: growth of that sigma with the range (metres per metre).
+    beam_divergence_rad: full beam divergence; its footprint spreads the range on a tilted
+                    surface by ``divergence * r * tan(incidence) / 2`` (tan capped at 3).
+    min_signal:     signal at which half the returns are detected (0: every hit is detected).
     dropout:        probability that a return is lost at random.
     attenuation_per_m: intensity falloff ``exp(-a * r)``.
+    intensity_gain: the sensor's gain from signal to reported intensity.
+    beam_gain_sigma: log-normal spread of the per-laser gains (:attr:`beam_gains`).
+    intensity_log_sigma: log-normal spread of one return's intensity (speckle).
     intensity_sigma: Gaussian noise added to the intensity before clipping into [0, 1].
     """
 
@@ -54,8 +66,14 @@ class LidarModel:
     min_range_m: float = 1.0
     mount_height_m: float = 1.73
     range_sigma_m: float = 0.02
-    dropout: float = 0.02
+    range_sigma_per_m: float = 0.001
+    beam_divergence_rad: float = 0.002
+    min_signal: float = 9e-4
+    dropout: float = 0.01
     attenuation_per_m: float = 0.004
+    intensity_gain: float = 3.0
+    beam_gain_sigma: float = 0.1
+    intensity_log_sigma: float = 0.2
     intensity_sigma: float = 0.02
 
     @property
@@ -89,6 +107,16 @@ class LidarModel:
         dirs.setflags(write=False)
         return dirs
 
+    @cached_property
+    def beam_gains(self) -> npt.NDArray[np.float64]:
+        """``(n_beams,)`` per-laser intensity gains, log-normal about 1 (each laser of a real
+        sensor has its own calibration). Fixed per sensor model (seeded by its name), so every
+        frame and seed sees the same gains. Read-only."""
+        rng = np.random.default_rng(zlib.crc32(self.name.encode()))
+        gains = np.exp(rng.normal(0.0, self.beam_gain_sigma, self.n_beams))
+        gains.setflags(write=False)
+        return gains
+
 
 def _blocks(*blocks: tuple[float, float, int]) -> tuple[float, ...]:
     """Elevations of uniform laser blocks ``(top_deg, bottom_deg, count)``, top beam first."""
@@ -100,6 +128,7 @@ VLP16 = LidarModel(
     elevations_deg=_blocks((15.0, -15.0, 16)),
     n_azimuth=1800,
     max_range_m=100.0,
+    beam_divergence_rad=0.003,
 )
 
 HDL64 = LidarModel(

@@ -2,9 +2,11 @@
 
 trimesh's ``RayMeshIntersector`` wraps the same embreex scene but recomputes hit distances in
 Python and rescales every query; a LiDAR frame only needs the first hit, its distance and the
-triangle, which Embree reports directly (``output=1``), so we call embreex ourselves. There is
-deliberately no fallback: trimesh's pure-Python engine is ~1000x slower, and a simulator that
-silently takes minutes per frame is worse than one that says what to install.
+triangle, which Embree reports directly (``output=1``), so we call embreex ourselves. Rays that
+pass through a surface (glass, foliage) are cast again from just beyond it by
+:func:`fcooper.sim.scan.scan`. There is deliberately no fallback: trimesh's pure-Python engine
+is ~1000x slower, and a simulator that silently takes minutes per frame is worse than one that
+says what to install.
 """
 
 from __future__ import annotations
@@ -44,13 +46,13 @@ class Hits:
 
     distance: (R,) float64 metres along each (unit) ray; ``inf`` where nothing was hit.
     face:     (R,) int64 index of the triangle hit, ``-1`` where nothing was hit.
-    normal:   (R, 3) float64 unit geometric normal of that triangle (either orientation), world
-              frame; zeros where nothing was hit.
+
+    The triangle's normal, material and owner come from the mesh
+    (:meth:`fcooper.sim.world.World.cast`).
     """
 
     distance: npt.NDArray[np.float64]
     face: npt.NDArray[np.int64]
-    normal: npt.NDArray[np.float64]
 
 
 class RayCaster:
@@ -81,12 +83,9 @@ class RayCaster:
         if o.shape != d.shape or o.ndim != 2 or o.shape[1] != 3:
             raise SimError(f"origins and directions must both be (R, 3), got {o.shape}, {d.shape}")
         if len(o) == 0:
-            return Hits(np.zeros(0), np.zeros(0, dtype=np.int64), np.zeros((0, 3)))
+            return Hits(np.zeros(0), np.zeros(0, dtype=np.int64))
         out = self._scene.run(o, d, output=1)
         face = np.asarray(out["primID"], dtype=np.int64)
         hit = face != _NO_HIT
         distance = np.where(hit, np.asarray(out["tfar"], dtype=np.float64), np.inf)
-        normal = np.asarray(out["Ng"], dtype=np.float64)
-        norm = np.linalg.norm(normal, axis=1, keepdims=True)
-        normal = np.divide(normal, norm, out=np.zeros_like(normal), where=norm > 0)
-        return Hits(distance=distance, face=face, normal=normal)
+        return Hits(distance=distance, face=face)

@@ -8,10 +8,16 @@ time with a 0.9 m concrete barrier, which hides the opposite lanes' lower halves
 (each lane +-1 m/s around its direction's speed); 75 % cars, 12 % vans, 13 % trucks. The
 connected cars drive east in different lanes (round robin when there are more cars than lanes),
 10-25 m apart, so each one's neighbours see past the trucks that hide the others' blind spots.
-Buildings, street lights and trees line both sides.
+The median is a concrete barrier, a double guard rail or a kerbed strip. Each side has a 1-2.5 m
+hard shoulder (a guard rail on a quarter of them), a 0.10-0.18 m kerb and a 2-4.5 m sidewalk
+with street lights, signs, bins, bollards, parked bicycles and pedestrians (an item every ~6 m),
+then a 5-20 m grass verge rising up to 1.5 m or falling up to 1 m (bushes, trees, sometimes a
+fence), then buildings.
 
 **intersection**: an east-west and a north-south road crossing at the origin, 1-2 lanes each way,
-corner buildings 3-6 m behind the kerbs that hide the cross streets. One road has green (flow
+corner blocks raised 0.10-0.18 m above the road, their buildings 3-6 m behind the kerbs (hiding
+the cross streets); on each corner a traffic light, often a cyclist and pedestrians waiting to
+cross, and street furniture along the sidewalks as on the multi-lane road. One road has green (flow
 6-12 m/s straight through), the other red: its approaching vehicles queue at the stop line and
 its exit lanes are empty. Connected cars come from different arms (green, red, opposite green,
 opposite red, ...), 20-40 m out, at 4-7 m/s; those on red arms join their queue. Over the
@@ -20,12 +26,38 @@ default 10 s the fleet stays within about 80 m; much longer runs drive it apart.
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from fcooper.sim.config import SimConfig
 from fcooper.sim.scenario import DEFAULT_RADIUS_M, LABEL_RADIUS_M, Scenario
-from fcooper.sim.scenery import Prop, ground, wall
-from fcooper.sim.streets import Fleet, Member, frontage, id_source, lane_span, verge
+from fcooper.sim.scenery import (
+    KERB_HEIGHT_M,
+    Prop,
+    bollard,
+    bush,
+    cyclist,
+    ground,
+    pedestrian,
+    sign,
+    slab,
+    traffic_light,
+    wall,
+)
+from fcooper.sim.streets import (
+    Bank,
+    Fleet,
+    Line,
+    Member,
+    frontage,
+    id_source,
+    lane_span,
+    rails,
+    sidewalk,
+    street_clutter,
+    verge,
+)
 from fcooper.sim.traffic import Lane, Track, fill_lane
 
 __all__ = ["intersection", "multi_lane"]
@@ -72,14 +104,50 @@ def multi_lane(config: SimConfig, rng: np.random.Generator) -> Scenario:
     tracks = _traffic(lanes, fleet, rng, _ROAD_MIX)
 
     x0, x1, _, _ = fleet.extent(DEFAULT_RADIUS_M)
-    edge = median / 2 + n_lanes * LANE_W + float(rng.uniform(1.0, 2.5))
-    props: list[Prop] = [ground(x0 - 50, x1 + 50, -200.0, 200.0)]
-    if rng.random() < 0.5:
-        props.append(wall((x0, 0.0), (x1, 0.0), 0.9, thickness=0.3))
+    x0, x1 = x0 - 50.0, x1 + 50.0
+    edge = median / 2 + n_lanes * LANE_W + float(rng.uniform(1.0, 2.5))  # kerb face
+    props: list[Prop] = [ground(x0, x1, -edge, edge)]
+    props += _median(rng, Line((x0, 0.0), 0.0, x1 - x0, 1.0), median)
     for side in (-1.0, 1.0):
-        props += verge(rng, (x0, 0.0), 0.0, x1 - x0, side * (edge + 0.5))
-        props += frontage(rng, (x0, 0.0), 0.0, x1 - x0, side * (edge + rng.uniform(5, 15)))
+        props += _roadside(rng, Line((x0, 0.0), 0.0, x1 - x0, side), edge)
     return Scenario("multi-lane", config.seed, tuple(props), tuple(tracks), config.vehicle_ids)
+
+
+def _median(rng: np.random.Generator, line: Line, width: float) -> list[Prop]:
+    """What separates the two directions: a 0.9 m concrete barrier (35 %), a guard rail facing
+    each way (35 %), or a kerbed median strip (with bushes where it is 2 m or wider)."""
+    p, q = line.along(0.0, line.length, 0.0)
+    draw = rng.random()
+    if draw < 0.35:
+        return [wall(p, q, 0.9, thickness=0.3)]
+    spacing = float(rng.uniform(2.0, 4.0))
+    if draw < 0.7:
+        south, north = dataclasses.replace(line, side=-1.0), dataclasses.replace(line, side=1.0)
+        return rails(south, 0.1, spacing) + rails(north, 0.1, spacing)
+    props = sidewalk(dataclasses.replace(line, side=-1.0), -(width / 2 - 0.1), width / 2 - 0.1)
+    s = float(rng.uniform(0.0, 10.0))
+    while width >= 2.0 and s < line.length:
+        props.append(bush(*line.point(s, 0.0), rng, KERB_HEIGHT_M, max_width=width - 0.4))
+        s += float(rng.uniform(4.0, 20.0))
+    return props
+
+
+def _roadside(rng: np.random.Generator, line: Line, edge: float) -> list[Prop]:
+    """One side of the multi-lane road beyond its kerb ``edge`` m from the centre line: a
+    2-4.5 m sidewalk 0.10-0.18 m high with street lights, furniture and people, a 5-20 m verge
+    with bushes, trees and sometimes a fence, then buildings 3-15 m behind the sidewalk. A
+    guard rail on the hard shoulder on a quarter of the sides."""
+    kerb_h = float(rng.uniform(0.10, 0.18))
+    back = edge + float(rng.uniform(2.0, 4.5))
+    bank = Bank.sample(rng, line, back, kerb_h, float(rng.uniform(5.0, 20.0)))
+    props = sidewalk(line, edge, back, kerb_h) + bank.props(200.0)
+    props += street_clutter(rng, line, edge, back, kerb_h)
+    props += verge(rng, bank, edge)
+    if rng.random() < 0.25:
+        props += rails(line, edge - 0.2, float(rng.uniform(2.0, 4.0)))
+    setback = back + float(rng.uniform(3.0, 15.0))
+    props += frontage(rng, line.start, 0.0, line.length, line.side * setback, bank=bank)
+    return props
 
 
 def intersection(config: SimConfig, rng: np.random.Generator) -> Scenario:
@@ -118,12 +186,39 @@ def intersection(config: SimConfig, rng: np.random.Generator) -> Scenario:
 
     x0, x1, y0, y1 = fleet.extent(DEFAULT_RADIUS_M)
     reach = max(abs(x0), abs(x1), abs(y0), abs(y1))
-    props: list[Prop] = [ground(-reach - 50, reach + 50, -reach - 50, reach + 50)]
+    far = reach + 50.0
+    props: list[Prop] = [ground(-far, far, -far, far)]
     kerb = half + 0.3
+    kerb_h = float(rng.uniform(0.10, 0.18))
+    for sx, sy in ((1, 1), (-1, 1), (-1, -1), (1, -1)):  # a raised corner block per quadrant
+        props.append(slab(sx * (kerb + far) / 2, sy * (kerb + far) / 2, 0.0, far - kerb,
+                          far - kerb, kerb_h))  # fmt: skip
+        props += _corner(rng, sx, sy, kerb, kerb_h)
     for heading in headings:  # each arm, both sides
         start = (float(np.cos(heading)) * kerb, float(np.sin(heading)) * kerb)
         for side in (-1.0, 1.0):
-            setback = side * (kerb + float(rng.uniform(3.0, 6.0)))
-            props += frontage(rng, start, heading, reach, setback, (8.0, 25.0), (2.0, 8.0))
-            props += verge(rng, start, heading, reach, side * (kerb + 0.5), trees=False)
+            depth = kerb + float(rng.uniform(3.0, 6.0))  # the buildings' faces
+            props += frontage(rng, start, heading, reach, side * depth, (8.0, 25.0), (2.0, 8.0))
+            line = Line((0.0, 0.0), heading, reach + kerb, side)
+            props += street_clutter(rng, line, kerb, depth - 0.2, kerb_h, (kerb + 6.5, line.length))
     return Scenario("intersection", config.seed, tuple(props), tuple(tracks), config.vehicle_ids)
+
+
+def _corner(rng: np.random.Generator, sx: int, sy: int, kerb: float, z: float) -> list[Prop]:
+    """What stands on the corner of quadrant ``(sx, sy)`` (signs of x and y), in the 3 m
+    square inside its kerbs: a traffic light, a cyclist waiting to cross the east-west road
+    (60 %), 0-3 pedestrians waiting along the other kerb, a sign or bollard."""
+    props = [traffic_light(sx * (kerb + 0.4), sy * (kerb + 0.4), float(np.arctan2(-sy, -sx)), z)]
+    if rng.random() < 0.6:
+        x, y = sx * (kerb + 0.9), sy * (kerb + float(rng.uniform(1.5, 1.8)))
+        props.append(cyclist(x, y, float(np.arctan2(-sy, 0.0)), rng, z))
+    for _ in range(int(rng.integers(0, 4))):
+        x, y = (
+            sx * (kerb + float(rng.uniform(1.6, 2.8))),
+            sy * (kerb + float(rng.uniform(0.5, 1.0))),
+        )
+        props.append(pedestrian(x, y, float(np.arctan2(-sy, 0.0) + rng.normal(0.0, 0.4)), rng, z))
+    x, y = sx * (kerb + float(rng.uniform(2.2, 2.8))), sy * (kerb + float(rng.uniform(2.2, 2.8)))
+    props.append(sign(x, y, float(rng.uniform(-np.pi, np.pi)), rng, z) if rng.random() < 0.5
+                 else bollard(x, y, z))  # fmt: skip
+    return props

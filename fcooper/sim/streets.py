@@ -1,6 +1,11 @@
-"""Layout helpers shared by the scenarios: building frontages, verges, traffic spans, ids.
+"""Layout helpers shared by the scenarios: building frontages, sidewalks, verges and their
+clutter, traffic spans, ids.
 
-All positions are world frame (x east, y north), metres; headings are radians from +x.
+All positions are world frame (x east, y north), metres; headings are radians from +x. A
+roadside is laid out along a :class:`Line` (a road's centre line, one side of it): offsets
+``d`` are metres from that line, the road edge (kerb face) first, then the raised sidewalk,
+then a verge (:class:`Bank`) sloping towards the buildings. Everything stays beyond the kerb,
+so no prop reaches into a lane.
 """
 
 from __future__ import annotations
@@ -10,12 +15,43 @@ from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 
-from fcooper.sim.scenery import Prop, building, pole, tree
+from fcooper.sim.scenery import (
+    KERB_HEIGHT_M,
+    Prop,
+    bicycle,
+    bin,
+    bollard,
+    building,
+    bush,
+    guard_rail,
+    height_field,
+    lifted,
+    pedestrian,
+    picket_fence,
+    pole,
+    sign,
+    slab,
+    tree,
+)
 from fcooper.sim.traffic import Lane
 from fcooper.sim.vehicles import VehicleShape, sample_vehicle
 
-__all__ = ["Fleet", "Member", "frontage", "id_source", "lane_span", "verge"]
+__all__ = [
+    "Bank",
+    "Fleet",
+    "Line",
+    "Member",
+    "frontage",
+    "id_source",
+    "lane_span",
+    "pieces",
+    "rails",
+    "sidewalk",
+    "street_clutter",
+    "verge",
+]
 
 #: Connected cars stay lower than this so the 1.73 m roof LiDAR clears their own roof.
 _CONNECTED_MAX_HEIGHT_M = 1.55
@@ -97,11 +133,14 @@ def frontage(
     setback: float,
     height: tuple[float, float] = (5.0, 20.0),
     gap: tuple[float, float] = (3.0, 15.0),
+    bank: Bank | None = None,
 ) -> list[Prop]:
     """A row of buildings along a line, their near faces ``setback`` m to its left.
 
     The line runs ``length`` m from ``start`` along ``heading``; pass a negative ``setback``
     for the right-hand side. Buildings are 10-40 m long, 10-22 m deep, ``height`` m tall.
+    With ``bank`` (a verge along the same line), each stands on the verge's flat ground,
+    its base 0.1 m below the lowest point there.
     """
     props, s = [], float(rng.uniform(0.0, gap[1]))
     while s < length:
@@ -109,30 +148,235 @@ def frontage(
         depth = float(rng.uniform(10.0, 22.0))
         offset = setback + np.sign(setback) * depth / 2
         x, y = _along(start, heading, s + size / 2, float(offset))
-        props.append(building(x, y, heading, size, depth, float(rng.uniform(*height))))
+        block = building(x, y, heading, size, depth, float(rng.uniform(*height)))
+        props.append(block if bank is None else lifted(block, bank.floor(s, s + size) - 0.1))
         s += size + float(rng.uniform(*gap))
+    return props
+
+
+# --- roadsides: kerbs, sidewalks, verges and their clutter ----------------------------------
+
+_PIECE_M = 40.0  # see pieces()
+_CELL_M = 4.0  # along-road tessellation of verges
+
+
+def pieces(start: float, end: float) -> list[tuple[float, float]]:
+    """``(s0, s1)`` pieces of at most 40 m covering ``[start, end]`` (metres along a line):
+    long props (sidewalks, verges, rails, fences) are cut so that the scenario's range cut-off
+    leaves out the far ones."""
+    n = max(1, int(np.ceil((end - start) / _PIECE_M)))
+    edges = np.linspace(start, end, n + 1)
+    return [(float(a), float(b)) for a, b in itertools.pairwise(edges)]
+
+
+@dataclass(frozen=True)
+class Line:
+    """One side of a straight road edge: points ``s`` m along ``heading`` from ``start`` and
+    ``d`` m from the line on ``side`` (+1 left, -1 right of the heading). World frame, metres.
+
+    length: the line's extent in s, metres.
+    """
+
+    start: tuple[float, float]
+    heading: float
+    length: float
+    side: float
+
+    def point(self, s: float, d: float) -> tuple[float, float]:
+        """World ``(x, y)`` at ``s`` along the line and ``d`` away from it on its side."""
+        return _along(self.start, self.heading, s, self.side * d)
+
+    def points(self, s: npt.ArrayLike, d: npt.ArrayLike) -> npt.NDArray[np.float64]:
+        """``(..., 2)`` world x, y of the (broadcast) arrays ``s`` and ``d``."""
+        c, n = np.cos(self.heading), np.sin(self.heading)
+        s, d = np.asarray(s, dtype=np.float64), self.side * np.asarray(d, dtype=np.float64)
+        return np.stack([self.start[0] + s * c - d * n, self.start[1] + s * n + d * c], axis=-1)
+
+    @property
+    def outward(self) -> float:
+        """Yaw (radians) pointing away from the road, across the line."""
+        return self.heading + self.side * np.pi / 2
+
+    def along(self, start: float, end: float, d: float) -> tuple[tuple[float, float], ...]:
+        """The segment from ``s = start`` to ``end`` at offset ``d``, as two world points."""
+        return self.point(start, d), self.point(end, d)
+
+
+@dataclass(frozen=True)
+class Bank:
+    """The ground beyond a sidewalk: a grass verge rising or falling ``rise(s)`` m (-1 to 1.5)
+    over ``width`` m (5-20) from the sidewalk's back edge ``near`` m from the line, with a
+    ditch up to ``dip(s)`` m deep across it; flat at ``kerb + rise`` beyond.
+
+    knots: (K,) s of the knots (m) that ``rise`` and ``dip`` (K,) are interpolated between.
+    """
+
+    line: Line
+    near: float
+    width: float
+    kerb: float
+    knots: npt.NDArray[np.float64]
+    rise: npt.NDArray[np.float64]
+    dip: npt.NDArray[np.float64]
+
+    @classmethod
+    def sample(
+        cls, rng: np.random.Generator, line: Line, near: float, kerb: float, width: float
+    ) -> Bank:
+        """A verge whose rise changes every 30-60 m: half the time a 0.2-1.5 m embankment,
+        else between 1 m down and 0.3 m up; a ditch (0.1-0.4 m) on 40 % of the knots."""
+        knots = np.arange(-60.0, line.length + 120.0, float(rng.uniform(30.0, 60.0)))
+        up = rng.random() < 0.5
+        rise = rng.uniform(0.2, 1.5, len(knots)) if up else rng.uniform(-1.0, 0.3, len(knots))
+        dip = np.where(rng.random(len(knots)) < 0.4, rng.uniform(0.1, 0.4, len(knots)), 0.0)
+        return cls(line, near, width, kerb, knots, rise, dip)
+
+    def height(self, s: npt.ArrayLike, d: npt.ArrayLike) -> npt.NDArray[np.float64]:
+        """Ground height (m, world z) at ``s`` along the line, ``d`` from it (broadcast)."""
+        s, d = np.asarray(s, dtype=np.float64), np.asarray(d, dtype=np.float64)
+        u = np.clip((d - self.near) / self.width, 0.0, 1.0)
+        rise, dip = np.interp(s, self.knots, self.rise), np.interp(s, self.knots, self.dip)
+        return np.asarray(self.kerb + rise * u - dip * np.sin(np.pi * u), dtype=np.float64)
+
+    def floor(self, s0: float, s1: float) -> float:
+        """Lowest height of the flat ground beyond the verge between ``s0`` and ``s1``."""
+        s = np.linspace(s0, s1, 8)
+        return float(self.height(s, np.full(8, self.near + self.width)).min())
+
+    def props(self, far: float) -> list[Prop]:
+        """The verge as height-field pieces, ``near`` to ``far`` m from the line (3 rows of
+        cells across the slope, one flat beyond; ``_CELL_M`` along)."""
+        across = self.near + self.width * np.array([0.0, 1 / 3, 2 / 3, 1.0])
+        across = np.append(across, max(far, across[-1] + 1.0))
+        props = []
+        for a, b in pieces(0.0, self.line.length):
+            s = np.linspace(a, b, max(2, int(np.ceil((b - a) / _CELL_M)) + 1))
+            ss, dd = np.meshgrid(s, across, indexing="ij")
+            props.append(height_field(np.dstack([self.line.points(ss, dd), self.height(ss, dd)])))
+        return props
+
+
+def sidewalk(line: Line, near: float, far: float, height: float = KERB_HEIGHT_M) -> list[Prop]:
+    """A raised sidewalk: slab pieces ``height`` m high from the kerb face ``near`` m from the
+    line to the back edge ``far`` m from it."""
+    return [
+        slab(*line.point((a + b) / 2, (near + far) / 2), line.heading, b - a, far - near, height)
+        for a, b in pieces(0.0, line.length)
+    ]
+
+
+def rails(line: Line, d: float, spacing: float, z: float = 0.0) -> list[Prop]:
+    """A guard rail ``d`` m from the line (posts every ``spacing`` m), its beam facing the
+    road, cut into pieces."""
+    props = []
+    for a, b in pieces(0.0, line.length):
+        p, q = line.along(a, b, d)
+        props.append(
+            guard_rail(p, q, spacing, z) if line.side > 0 else guard_rail(q, p, spacing, z)
+        )
+    return props
+
+
+def street_clutter(
+    rng: np.random.Generator,
+    line: Line,
+    near: float,
+    far: float,
+    z: float,
+    s_range: tuple[float, float] | None = None,
+    lights: bool = True,
+) -> list[Prop]:
+    """Street furniture and people on a sidewalk ``near`` to ``far`` m from the road line
+    (the kerb face to the back edge, at least 1.5 m apart), its top at ``z``.
+
+    Along the sidewalk, one item every 2-8 m (exponential gaps, mean 5 m): pedestrians (28 %,
+    a fifth of them in twos or threes), bins (12 %), signs at the kerb facing the traffic
+    (12 %), rows of 3-6 bollards (8 %), 1-4 bicycles parked against the back edge (18 %),
+    planted bushes (10 %), signs at the back edge (12 %: street names, parking).
+    With ``lights``, street lights every 25-45 m at the kerb, arm over the road.
+    """
+    s0, s1 = s_range if s_range is not None else (0.0, line.length)
+    width = far - near
+    props: list[Prop] = []
+    if lights:
+        s = s0 + float(rng.uniform(0.0, 30.0))
+        while s < s1:
+            x, y = line.point(s, near + 0.4)
+            props.append(pole(x, y, float(rng.uniform(7, 9)), line.outward + np.pi, z))
+            s += float(rng.uniform(25.0, 45.0))
+    kinds = ("pedestrian", "bin", "sign", "bollards", "bicycles", "bush", "post")
+    probs = (0.28, 0.12, 0.12, 0.08, 0.18, 0.10, 0.12)
+    facing = line.heading + np.pi if line.side < 0 else line.heading  # towards near traffic
+    s = s0 + float(rng.exponential(5.0))
+    while s < s1:
+        kind = kinds[int(rng.choice(len(kinds), p=probs))]
+        used = 1.0  # along-road metres the item takes
+        if kind == "pedestrian":
+            for _ in range(1 if rng.random() < 0.8 else int(rng.integers(2, 4))):
+                x, y = line.point(s + used - 1.0, float(rng.uniform(near + 0.4, far - 0.4)))
+                props.append(pedestrian(x, y, float(rng.uniform(-np.pi, np.pi)), rng, z))
+                used += 0.7
+        elif kind == "bin":
+            d = near + 0.5 if rng.random() < 0.5 else far - 0.5
+            props.append(bin(*line.point(s, d), line.outward, rng, z))
+        elif kind == "sign":
+            props.append(sign(*line.point(s, near + 0.35), facing, rng, z))
+        elif kind == "post":
+            props.append(sign(*line.point(s, far - 0.3), facing + np.pi / 2, rng, z))
+        elif kind == "bollards":
+            n = int(rng.integers(3, 7))
+            props += [bollard(*line.point(s + 1.5 * k, near + 0.35), z) for k in range(n)]
+            used = 1.5 * n
+        elif kind == "bicycles":
+            n = int(rng.integers(1, 5))
+            across = width >= 2.8  # room to park them at right angles to the kerb
+            for k in range(n):
+                if across:
+                    x, y = line.point(s + 0.8 * k, far - 0.95)
+                    yaw = line.outward + (np.pi if rng.random() < 0.3 else 0.0)
+                else:
+                    x, y = line.point(s + 1.9 * k, far - 0.45)
+                    yaw = line.heading + (np.pi if rng.random() < 0.5 else 0.0)
+                props.append(bicycle(x, y, float(yaw + rng.normal(0.0, 0.1)), rng, z))
+            used = (0.8 if across else 1.9) * n
+        else:  # bush in a planter bed
+            w = min(width - 0.6, 1.6)
+            props.append(bush(*line.point(s, near + 0.3 + w / 2), rng, z, max_width=w))
+            used = w
+        s += used + max(1.0, float(rng.exponential(5.0)))
     return props
 
 
 def verge(
     rng: np.random.Generator,
-    start: Sequence[float],
-    heading: float,
-    length: float,
-    offset: float,
+    bank: Bank,
+    kerb_line: float,
     trees: bool = True,
+    fence_p: float = 0.4,
 ) -> list[Prop]:
-    """Street lights every 25-45 m (arm over the road) and trees 8-25 m apart along a line
-    ``offset`` m to the left of ``start`` + ``s`` * heading (negative: to the right)."""
-    props: list[Prop] = []
-    arm = heading - np.pi / 2 if offset > 0 else heading + np.pi / 2  # towards the road
-    s = float(rng.uniform(0.0, 30.0))
-    while s < length:
-        props.append(pole(*_along(start, heading, s, offset), float(rng.uniform(7, 9)), arm))
-        s += float(rng.uniform(25.0, 45.0))
+    """Plants on a verge: bushes 3-12 m apart, trees 8-25 m apart (crowns kept behind
+    ``kerb_line``, the road edge's offset), and, with probability ``fence_p``, a picket or
+    mesh fence along the verge's near edge in 20-80 m stretches."""
+    line, props = bank.line, []
+    hi = bank.near + max(bank.width - 1.0, 1.0)
+    s = float(rng.uniform(0.0, 8.0))
+    while s < line.length:
+        d = float(rng.uniform(bank.near + 1.2, hi + 0.5))
+        props.append(bush(*line.point(s, d), rng, float(bank.height(s, d)) - 0.1))
+        s += float(rng.uniform(3.0, 12.0))
     s = float(rng.uniform(0.0, 20.0))
-    while trees and s < length:
-        shift = float(np.sign(offset) * rng.uniform(1.0, 3.0))
-        props.append(tree(*_along(start, heading, s, offset + shift), rng))
+    while trees and s < line.length:
+        d = float(rng.uniform(bank.near + 1.0, hi + 1.0))
+        z = float(bank.height(s, d)) - 0.05
+        props.append(tree(*line.point(s, d), rng, z, max_crown=d - kerb_line, min_clearance=0.5))
         s += float(rng.uniform(8.0, 25.0))
+    if rng.random() < fence_p:
+        height, pitch = float(rng.uniform(0.9, 2.0)), float(rng.uniform(0.12, 0.4))
+        s = float(rng.uniform(0.0, 30.0))
+        while s < line.length:
+            end = min(s + float(rng.uniform(20.0, 80.0)), line.length)
+            for a, b in pieces(s, end):
+                p, q = line.along(a, b, bank.near + 0.1)
+                props.append(picket_fence(p, q, height, pitch, bank.kerb))
+            s = end + float(rng.uniform(10.0, 60.0))
     return props

@@ -4,7 +4,8 @@ A :class:`World` is what :func:`fcooper.sim.scan.scan` fires rays into. It is ma
 scenery meshes (unlabelled: ground, buildings, trees, ...) and labelled :class:`WorldObject` s
 (vehicles with a ground-truth box), grouped into :class:`Layer` s, each with its own Embree BVH.
 A layer's ``face_object`` maps every triangle to the index of the object it belongs to (``-1``
-for scenery), so a ray's triangle tells which object it hit.
+for scenery), so a ray's triangle tells which object it hit, and its mesh gives the triangle's
+reflectivity, material (:data:`fcooper.sim.meshes.MATERIALS`) and outward normal.
 
 Why layers: handing triangles to Embree costs ~0.7 us each (embreex's copy loop), so a
 50k-triangle parking lot costs ~35 ms of CPU to rebuild. A scenario can keep one *static*
@@ -96,6 +97,15 @@ class Layer:
         )
 
     @cached_property
+    def face_normals(self) -> npt.NDArray[np.float64]:
+        """(F, 3) unit normals, world frame, pointing out of the solid for outward-wound
+        triangles (counter-clockwise seen from outside); zeros for degenerate triangles."""
+        v = self.mesh.vertices[self.mesh.faces]  # (F, 3 corners, 3)
+        n = np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0])
+        norm = np.linalg.norm(n, axis=1, keepdims=True)
+        return np.divide(n, norm, out=np.zeros_like(n), where=norm > 0)
+
+    @cached_property
     def caster(self) -> RayCaster:
         """The Embree BVH of :attr:`mesh`."""
         return RayCaster(self.mesh.vertices, self.mesh.faces)
@@ -106,12 +116,16 @@ class WorldHits:
     """First hits of ``R`` rays in a world (see :class:`~fcooper.sim.raycast.Hits`).
 
     distance: (R,) metres, ``inf`` for a miss.   object_index: (R,) int32, -1 scenery or miss.
-    reflectivity: (R,) float64 of the surface hit (0 for a miss).   normal: (R, 3) unit.
+    reflectivity: (R,) float64 of the surface hit (0 for a miss).
+    material: (R,) uint8 material code of the surface hit (0 for a miss).
+    normal: (R, 3) unit outward normal of the triangle hit (see :attr:`Layer.face_normals`),
+            world frame, zeros for a miss.
     """
 
     distance: npt.NDArray[np.float64]
     object_index: npt.NDArray[np.int32]
     reflectivity: npt.NDArray[np.float64]
+    material: npt.NDArray[np.uint8]
     normal: npt.NDArray[np.float64]
 
 
@@ -185,12 +199,14 @@ class World:
 
 
 def _resolve(layer: Layer, hits: Hits) -> WorldHits:
-    """Turn a layer's triangle hits into object indices and reflectivities."""
+    """Turn a layer's triangle hits into object indices, reflectivities, materials, normals."""
     hit = hits.face >= 0
     face = np.where(hit, hits.face, 0)
     obj = np.where(hit, layer.face_object[face], SCENERY).astype(np.int32)
     refl = np.where(hit, layer.mesh.reflectivity[face], 0.0).astype(np.float64)
-    return WorldHits(hits.distance, obj, refl, hits.normal)
+    material = np.where(hit, layer.mesh.material[face], 0).astype(np.uint8)
+    normal = np.where(hit[:, None], layer.face_normals[face], 0.0)
+    return WorldHits(hits.distance, obj, refl, material, normal)
 
 
 def _nearer(a: WorldHits, b: WorldHits) -> WorldHits:
@@ -199,5 +215,6 @@ def _nearer(a: WorldHits, b: WorldHits) -> WorldHits:
         np.where(take_b, b.distance, a.distance),
         np.where(take_b, b.object_index, a.object_index),
         np.where(take_b, b.reflectivity, a.reflectivity),
+        np.where(take_b, b.material, a.material),
         np.where(take_b[:, None], b.normal, a.normal),
     )

@@ -8,7 +8,7 @@ from collections.abc import Callable, Sequence
 import numpy as np
 import pytest
 
-from fcooper.sim import VLP16, LidarModel, World, WorldObject
+from fcooper.sim import HDL64, VLP16, LidarModel, World, WorldObject
 from fcooper.sim.meshes import MeshPart
 from fcooper.sim.scenery import ground
 
@@ -20,10 +20,30 @@ def rng() -> np.random.Generator:
     return np.random.default_rng(11)
 
 
+def _exact(sensor: LidarModel) -> LidarModel:
+    """``sensor`` without range noise, ray drop or intensity noise: every hit returns, where
+    geometry says (see-through surfaces still pass rays: that is geometry too)."""
+    return dataclasses.replace(
+        sensor,
+        range_sigma_m=0.0,
+        range_sigma_per_m=0.0,
+        beam_divergence_rad=0.0,
+        min_signal=0.0,
+        dropout=0.0,
+        intensity_sigma=0.0,
+    )
+
+
 @pytest.fixture
 def exact_vlp16() -> LidarModel:
-    """A VLP-16 without range noise, dropout or intensity noise: hits land where geometry says."""
-    return dataclasses.replace(VLP16, range_sigma_m=0.0, dropout=0.0, intensity_sigma=0.0)
+    """A noise-free VLP-16 (see :func:`_exact`)."""
+    return _exact(VLP16)
+
+
+@pytest.fixture
+def exact_hdl64() -> LidarModel:
+    """A noise-free HDL-64E (see :func:`_exact`); its low beams see the ego car's roof."""
+    return _exact(HDL64)
 
 
 @pytest.fixture

@@ -92,18 +92,18 @@ def test_noise_dropout_and_intensity(make_world: MakeWorld) -> None:
 
 
 def test_own_vehicle_blocks_but_gives_no_points(
-    make_world: MakeWorld, exact_vlp16: LidarModel, rng: np.random.Generator
+    make_world: MakeWorld, exact_hdl64: LidarModel, rng: np.random.Generator
 ) -> None:
     ego = place_vehicle("ego", sample_vehicle("car", rng, max_height=1.55), 0.0, 0.0, 0.3)
     world = make_world([ego])
     pose = np.array([0.0, 0.0, 1.73, 0.0, 0.0, 0.3])
-    seen_by_others = scan(world, exact_vlp16, [15.0, 0.0, 1.73, 0, 0, np.pi], rng)
+    seen_by_others = scan(world, exact_hdl64, [15.0, 0.0, 1.73, 0, 0, np.pi], rng)
     assert seen_by_others.hits["ego"] > 0
-    own = scan(world, exact_vlp16, pose, rng, exclude="ego")
+    own = scan(world, exact_hdl64, pose, rng, exclude="ego")
     assert "ego" not in own.hits and (own.object_index != 0).all()
     box = transform_boxes(ego.box[None], invert(pose_to_matrix(pose)))
     assert not points_in_boxes(own.points, box).any()
-    free = scan(make_world(), exact_vlp16, pose, rng)
+    free = scan(make_world(), exact_hdl64, pose, rng)
     assert len(own.points) < len(free.points)  # the roof shadows the ground next to the car
 
 

@@ -8,9 +8,9 @@ import pytest
 from fcooper.geometry import points_in_boxes
 from fcooper.sim import VEHICLE_CLASSES, World, place_vehicle, sample_vehicle
 
-_RANGES = {
-    "car": ((3.6, 4.9), (1.6, 1.95), (1.4, 1.7)),
-    "van": ((4.7, 5.4), (1.9, 2.05), (1.9, 2.4)),
+_RANGES = {  # the module docstring's
+    "car": ((3.3, 5.5), (1.5, 2.1), (1.3, 2.0)),
+    "van": ((4.5, 5.6), (1.85, 2.1), (1.85, 2.5)),
     "truck": ((8.0, 12.0), (2.4, 2.6), (3.0, 3.6)),
 }
 
