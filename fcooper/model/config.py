@@ -65,6 +65,9 @@ class DetectorConfig:
     rpn_blocks: tuple[tuple[int, int], ...]  # per block: (channels, convs after the strided one)
     rpn_up: int  # channels of each upsampled block before concatenation
     bev_kernel: int = 3  # kernel of the bev_middle Conv2d layers
+    # Whether the VFE reads the points' intensity r; False feeds it 0 (xyz only), so nothing the
+    # detector computes depends on a sensor's or a simulator's reflectance (issue #16).
+    intensity: bool = True
     anchors: AnchorConfig = field(default_factory=AnchorConfig)
     # Paper eq. 3: alpha weighs the negatives' BCE, beta the positives'.
     alpha: float = 1.0

@@ -82,8 +82,11 @@ class Detector(nn.Module):
         return self.anchors.device
 
     def voxelize(self, points: torch.Tensor, generator: torch.Generator | None = None) -> VoxelSet:
-        """points: (N, 4) x, y, z, r, LiDAR frame -> the non-empty voxels of the grid."""
+        """points: (N, 4) x, y, z, r, LiDAR frame -> the non-empty voxels of the grid (r read
+        as 0 where the config has no ``intensity``)."""
         cfg = self.config
+        if not cfg.intensity:
+            points = torch.cat([points[:, :3], torch.zeros_like(points[:, 3:4])], dim=1)
         return voxelize(points.to(self.device), cfg.grid, cfg.max_points, generator)
 
     def voxel_features(self, voxels: VoxelSet) -> VoxelFeatures:

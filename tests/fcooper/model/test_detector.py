@@ -73,6 +73,20 @@ def test_few_steps_of_training_reduce_the_loss() -> None:
     assert losses[-1] < 0.5 * losses[0]
 
 
+def test_without_intensity_nothing_depends_on_it() -> None:
+    cloud = _cloud(800, 5, 8.0)
+    other = torch.cat([cloud[:, :3], torch.rand(len(cloud), 1)], 1)  # same xyz, new intensity
+    torch.manual_seed(0)
+    blind = Detector(replace(get_preset("tiny"), intensity=False)).eval()
+    torch.manual_seed(0)
+    seeing = Detector(get_preset("tiny")).eval()
+    with torch.no_grad():
+        a, b = (blind.voxel_features(blind.voxelize(c)).features for c in (cloud, other))
+        torch.testing.assert_close(a, b)
+        c, d = (seeing.voxel_features(seeing.voxelize(c)).features for c in (cloud, other))
+        assert not torch.allclose(c, d)  # the default model reads it
+
+
 def test_spatial_map_is_zero_exactly_where_no_voxel_is() -> None:
     det = Detector(get_preset("tiny")).train()  # BatchNorm shifts make empty cells non-zero
     cloud = _cloud(500, 3, 8.0)
