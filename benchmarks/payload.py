@@ -7,7 +7,12 @@ edge would, and fused into the receiver's whole payload by ``fcooper.edge.fuse_a
 features + int64 coordinates, the paper's "raw" sizes) and on the wire, encode and decode MB/s
 of feature bytes, transmission time at DSRC goodput, and AP@0.7 (rotated BEV, cooperative
 truth) near / far. Writes benchmarks/results/payload.{md,json} and payload.png.
-Run: ``python benchmarks/payload.py``.
+
+Real frames: the KITTI HDL-64E frames of ``--real`` (default ../shared/realdata/kitti/training;
+CC BY-NC-SA — read, never copied; skipped with a line saying so where absent), each encoded as a
+neighbour would send it: median wire bytes per variant, and what share of a frame's voxels or
+cells the foreground reducer keeps, beside the same on our simulated HDL-64E frames (there is
+no second car to fuse, so no AP). Run: ``python benchmarks/payload.py``.
 """
 
 from __future__ import annotations
@@ -23,6 +28,8 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
+import numpy as np
+import numpy.typing as npt
 import torch
 
 from fcooper.codec import (
@@ -36,7 +43,8 @@ from fcooper.codec import (
 )
 from fcooper.cooperative import CooperativeDetector
 from fcooper.edge import FusionSettings, fuse_and_detect
-from fcooper.lab.datasets import DataSpec, default_data_root, scene_set
+from fcooper.frames import open_frames
+from fcooper.lab.datasets import DataSpec, SceneSet, default_data_root, scene_set
 from fcooper.lab.evaluate import EvalFrame, overall_ap
 from fcooper.lab.machine import (
     StepLog,
@@ -62,6 +70,7 @@ TOL = 0.1
 # DSRC: 6 Mbit/s channel ~ 4.9 Mbit/s goodput (the paper's figure); 27 Mbit/s scaled alike.
 GOODPUT_MBIT = {"6 Mbit/s": 4.9, "27 Mbit/s": 22.0}
 DATA = default_data_root()
+REAL = Path(__file__).resolve().parents[2] / "shared" / "realdata" / "kitti" / "training"
 CODEC_REPEATS = 5  # encode / decode timings: median of this many warm runs per frame
 OUT = Path(__file__).parent / "results" / "payload"
 # -------------------------------------------------------------------------------------------
@@ -131,7 +140,9 @@ def _memory_bytes(payload: Payload) -> int:
 
 @torch.no_grad()
 def main() -> None:
-    args = benchmark_options(__doc__, OUT, weights=WEIGHTS, scenes=SCENES, frames=FRAMES, data=DATA)
+    args = benchmark_options(
+        __doc__, OUT, weights=WEIGHTS, scenes=SCENES, frames=FRAMES, data=DATA, real=REAL
+    )
     log = StepLog("payload")
     loaded = load_detector(args.weights)
     det: Detector = loaded.detector
@@ -179,7 +190,46 @@ def main() -> None:
         li: overall_ap([f for f in frames["single vehicle"] if f.lidar == li])
         for li in ("vlp16", "hdl64")
     }
-    _write(args.out, rows, single, loaded.sha256, len(samples))
+    hdl = [s.receiver.points for s in samples if s.lidar == "hdl64"]
+    sizes = {"simulated hdl64": _frame_sizes(det, loaded.model_id, hdl, S, ranking)}
+    if Path(args.real).is_dir():
+        real = SceneSet([open_frames(args.real)], grid, MIN_POINTS, GroundTruth.COOPERATIVE, True)
+        clouds = [s.receiver.points for s in real]
+        sizes[f"real KITTI ({len(clouds)} frames)"] = _frame_sizes(
+            det, loaded.model_id, clouds, S, ranking
+        )
+        log("real frames", len(clouds), len(clouds))
+    else:
+        sizes["real KITTI"] = {}
+    _write(args.out, rows, single, sizes, loaded.sha256, len(samples))
+
+
+def _frame_sizes(
+    det: Detector,
+    model_id: str,
+    clouds: list[npt.NDArray[np.float32]],
+    S: int,
+    ranking: list[int] | None,
+) -> dict[str, dict[str, float]]:
+    """Per variant, over ``clouds`` (one vehicle frame each): median wire bytes and, for the
+    foreground variants, the median share of the unreduced payload's elements kept."""
+    out: dict[str, dict[str, float]] = {}
+    for v in VARIANTS:
+        channels = _channels(v, S, ranking)
+        wire, kept = [], []
+        for points in clouds:
+            payload = extract(
+                det, points, v.kind, channels=channels, foreground=v.foreground
+            ).payload
+            frame = WireFrame("v", 0, 0.0, (0.0,) * 6, model_id, payload)
+            wire.append(len(encode(frame, compression="zstd", dtype=v.dtype)))
+            if v.foreground:
+                whole = extract(det, points, v.kind, channels=channels).payload
+                kept.append(payload.elements / max(whole.elements, 1))
+        out[v.name] = {"wire_bytes": statistics.median(wire) if wire else math.nan}
+        if kept:
+            out[v.name]["kept"] = statistics.median(kept)
+    return out
 
 
 def _run_sample(
@@ -241,7 +291,12 @@ def _run_sample(
 
 
 def _write(
-    out: Path, rows: list[Row], single: dict[str, dict[str, float]], sha: str, n: int
+    out: Path,
+    rows: list[Row],
+    single: dict[str, dict[str, float]],
+    sizes: dict[str, dict[str, dict[str, float]]],
+    sha: str,
+    n: int,
 ) -> None:
     info = machine_info()
     lines = [
@@ -271,7 +326,26 @@ def _write(
             f"far {percent(a.get(li + '/far', math.nan))}"
             for li, a in single.items()
         ),
+        "",
+        "## One vehicle frame on real LiDAR",
+        "",
+        "Median wire kB per frame (and, for a foreground variant, the share of the frame's "
+        "voxels or cells it keeps): our simulated HDL-64E test frames against the real KITTI "
+        "HDL-64E frames.",
+        "",
+        "| variant | " + " | ".join(sizes) + " |",
+        "|---|" + "---:|" * len(sizes),
     ]
+    for v in VARIANTS:
+        cells = []
+        for per_variant in sizes.values():
+            size = per_variant.get(v.name)
+            if size is None:
+                cells.append("absent here")
+                continue
+            kept = f" ({100 * size['kept']:.0f} % kept)" if "kept" in size else ""
+            cells.append(f"{size['wire_bytes'] / 1e3:.1f}{kept}")
+        lines.append(f"| {v.name} | " + " | ".join(cells) + " |")
     write_results(
         out,
         {
@@ -279,6 +353,7 @@ def _write(
             "weights_sha256": sha,
             "samples": n,
             "single_vehicle_ap": single,
+            "frame_sizes": sizes,
             "rows": [asdict(r) for r in rows],
         },
         lines,

@@ -36,10 +36,12 @@ step baseline "$PY" -m fcooper evaluate --split test --fusion none --out benchma
 accuracy() {
     step table1 "$PY" benchmarks/table1.py
     step robustness "$PY" benchmarks/robustness.py
+    step domain "$PY" benchmarks/domain.py
 }
 bytes() {
     step channels "$PY" benchmarks/channels.py
     step payload "$PY" benchmarks/payload.py
+    step realism "$PY" benchmarks/realism.py
 }
 accuracy &
 a=$!

@@ -143,8 +143,13 @@ def test_channels(tmp_path: Path, data: Path) -> None:
 
 @pytest.mark.slow
 def test_payload(tmp_path: Path, data: Path) -> None:
-    out = _bench("payload", tmp_path, *TINY, "--data", str(data))
+    absent = tmp_path / "no-real-frames"
+    out = _bench("payload", tmp_path, *TINY, "--data", str(data), "--real", str(absent))
     assert (tmp_path / "payload.png").stat().st_size > 0
+    sizes = out["frame_sizes"]["simulated hdl64"]
+    assert 0 < sizes["VFF u8 + foreground"]["kept"] <= 1
+    assert 0 < sizes["VFF u8 + foreground"]["wire_bytes"] <= sizes["VFF u8"]["wire_bytes"]
+    assert "absent here" in (tmp_path / "payload.md").read_text()
     rows = {(r["variant"], r["lidar"]): r for r in out["rows"]}
     raw, vff = rows[("raw points", "vlp16")], rows[("VFF f32", "vlp16")]
     assert 0 < vff["wire_bytes"] < raw["wire_bytes"]  # features are smaller than the points
@@ -180,3 +185,33 @@ def test_domain(tmp_path: Path, data: Path) -> None:
         assert r["fp_per_frame"] >= 0 and 0 <= r["recall_07"] <= r["recall_05"] <= 1
     md = (tmp_path / "domain.md").read_text()
     assert "no frames at" in md and "## Targets" in md  # says the real rows are missing
+
+
+@pytest.mark.slow
+def test_realism(tmp_path: Path, data: Path) -> None:
+    absent = tmp_path / "no-real-frames"
+    out = _bench("realism", tmp_path, *TINY, "--data", str(data), "--real", str(absent))
+    rows = [r for r in out["rows"] if r["data"] == "simulated"]
+    assert len(rows) == 7 and all(r["frames"] > 0 for r in rows)  # 6 pairs + all HDL-64E
+    for r in rows:
+        assert r["points"] > 0 and 0 < r["band_share"] < 1 and r["clutter_cells"] >= 0
+    assert "no frames at" in (tmp_path / "realism.md").read_text()
+
+
+@pytest.mark.slow
+def test_train_recipe_smoke(tmp_path: Path) -> None:
+    """The whole from-scratch recipe runs end to end, and its manifest says how it was made."""
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(ROOT), "RECIPE_SMOKE": "1",
+           "OUT": str(tmp_path), "PYTHON": sys.executable}  # fmt: skip
+    result = subprocess.run(
+        ["bash", str(ROOT / "benchmarks" / "train_lite.sh")],
+        capture_output=True, text=True, check=False, env=env, timeout=600,
+    )  # fmt: skip
+    assert result.returncode == 0, result.stderr[-3000:]
+    manifest = json.loads((tmp_path / "lite.json").read_text())
+    assert manifest["recipe"] == "RECIPE_SMOKE=1 bash benchmarks/train_lite.sh"
+    assert len(manifest["channel_ranking"]) == 64
+    stage2 = manifest["init_weights"]
+    assert "lite2" in stage2["file"] and "--fusion" in stage2["command"]
+    assert "lite1" in stage2["init_weights"]["file"]  # stage 1's record nests inside stage 2's
+    assert "--init-weights" not in stage2["init_weights"]["command"]  # from scratch

@@ -330,12 +330,14 @@ def _setup(
     init_record = _start_from(config, detector)
     train_set, val_set = _datasets(config, detector, data_progress)
     opt = torch.optim.AdamW(detector.parameters(), lr=config.lr, weight_decay=config.weight_decay)
-    # 10 % warm-up, but at least two steps: OneCycleLR divides by the warm-up length.
+    # 10 % warm-up, at least two steps, at most half the run. OneCycleLR divides by the warm-up
+    # phase's length, pct_start * steps - 1, which must not be 0 (it would be for 2 steps).
+    warm_up = min(0.5, max(0.1, 2.0 / config.steps))
     sched = torch.optim.lr_scheduler.OneCycleLR(
         opt,
         max_lr=config.lr,
         total_steps=config.steps,
-        pct_start=min(0.5, max(0.1, 2.0 / config.steps)),
+        pct_start=0.75 if warm_up * config.steps == 1.0 else warm_up,
     )
     run = _Run(config, detector, train_set, val_set, opt, sched, _Logger(config.out), init_record)
     if resume and run.ckpt.exists():

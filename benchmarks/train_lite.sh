@@ -1,0 +1,51 @@
+#!/usr/bin/env bash
+# Train the `lite` weights from scratch: the whole recipe of docs/experiments.md in one command.
+#
+#   bash benchmarks/train_lite.sh                  # -> runs/recipe/lite.pt (+ lite.json)
+#   WEIGHTS_OUT=fcooper/weights/lite.pt bash benchmarks/train_lite.sh   # what ships
+#
+# Stages (each resumes from its checkpoint if interrupted; rerun the same command):
+#   1. single vehicle, 6000 steps, from random weights;
+#   2. fused fine-tune from stage 1: each sample draws a mode (none, none, vff, sff, raw) and
+#      1..K neighbours, believed poses perturbed (0.2 m, 1 deg), 2400 steps;
+#   3. the same again from stage 2, 2400 steps;
+# then the SFF channel ranking goes into the manifest, and the manifest records this recipe
+# (`recipe`: the command; the stages' own commands, seeds and metrics nest under
+# `init_weights`). Scenes are simulated from the fixed train / val seeds on first use into
+# $OUT/data. About 2.5 h on one core of the 2-core session box (THREADS=2 on an idle box).
+#
+# RECIPE_SMOKE=1 runs every stage for 2 steps on one scene per scenario and sensor (the test
+# suite's check that the recipe runs end to end; its weights are worthless).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+OUT=${OUT:-runs/recipe}
+WEIGHTS_OUT=${WEIGHTS_OUT:-$OUT/lite.pt}
+THREADS=${THREADS:-1}
+PY=${PYTHON:-python}
+if [ "${RECIPE_SMOKE:-0}" = 1 ]; then
+    SCENES=1 FRAMES=1 STEPS1=2 STEPS2=2 VAL=2
+else
+    SCENES=40 FRAMES=4 STEPS1=6000 STEPS2=2400 VAL=800
+fi
+COMMON=(--preset lite --scenes "$SCENES" --frames "$FRAMES" --data-root "$OUT/data" --threads "$THREADS" --seed 0)
+FUSED=(--lr 5e-4 --fusion none,none,vff,sff,raw --pose-noise-m 0.2 --pose-noise-deg 1)
+
+"$PY" -m fcooper train "${COMMON[@]}" --steps "$STEPS1" --val-every "$VAL" \
+    --out "$OUT/lite1" --weights-out "$OUT/lite1/lite.pt"
+"$PY" -m fcooper train "${COMMON[@]}" "${FUSED[@]}" --steps "$STEPS2" --val-every "$VAL" \
+    --init-weights "$OUT/lite1/lite.pt" --out "$OUT/lite2" --weights-out "$OUT/lite2/lite.pt"
+"$PY" -m fcooper train "${COMMON[@]}" "${FUSED[@]}" --steps "$STEPS2" --val-every "$VAL" \
+    --init-weights "$OUT/lite2/lite.pt" --out "$OUT/lite3" --weights-out "$WEIGHTS_OUT"
+"$PY" -m fcooper rank-channels --weights "$WEIGHTS_OUT" --data-root "$OUT/data" --scenes 1 \
+    --frames "$FRAMES" --threads "$THREADS"
+RECIPE="bash benchmarks/train_lite.sh"
+[ "${RECIPE_SMOKE:-0}" = 1 ] && RECIPE="RECIPE_SMOKE=1 $RECIPE"
+"$PY" - "$WEIGHTS_OUT" "$RECIPE" <<'EOF'
+import sys
+from pathlib import Path
+
+from fcooper.model.weights import update_manifest
+
+update_manifest(Path(sys.argv[1]), {"recipe": sys.argv[2]})
+EOF
+echo "trained: $WEIGHTS_OUT"
