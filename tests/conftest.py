@@ -16,9 +16,14 @@ from collections.abc import Callable, Iterator
 from contextlib import AbstractContextManager, contextmanager
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 from hypothesis import settings
+
+from fcooper.frames import Frame
+from fcooper.geometry import invert, pose_to_matrix, transform_boxes
+from fcooper.sim import SimConfig, simulate_frames
 
 torch.set_num_threads(1)
 
@@ -77,3 +82,30 @@ def _serve_edge(keys_dir: Path, *options: str) -> Iterator[tuple[str, list[str]]
 def serve_edge() -> EdgeStarter:
     """``with serve_edge(keys_dir, "--slot-wait", "0.5") as (url, log):`` a real edge server."""
     return _serve_edge
+
+
+#: A simulated two-car scene (multi-lane, HDL-64E, 1 capture) with cars only the neighbour saw.
+HIDDEN_CARS_SEED = 20_091
+
+
+def neighbour_only_cars(seed: int = HIDDEN_CARS_SEED) -> tuple[dict[str, Frame], np.ndarray]:
+    """``(frames, hidden)`` of a two-car scene: ``hidden (H, 7)`` the cars that the neighbour
+    ``car1`` hit 20+ times and the receiver ``car0`` not at all, in car0's LiDAR frame, inside the
+    ``lite`` grid. Fails the calling test if there is none (a simulator change moved them: pick
+    another seed)."""
+    config = SimConfig(scenario="multi-lane", vehicles=2, frames=1, lidar="hdl64", seed=seed)
+    _, frames, labels = next(iter(simulate_frames(config)))
+    hidden = np.array(
+        [
+            lab.box
+            for lab in labels
+            if lab.cls == "car"
+            and lab.points.get("car1", 0) >= 20
+            and lab.points.get("car0", 0) == 0
+            and lab.id not in frames
+        ]
+    ).reshape(-1, 7)
+    hidden = transform_boxes(hidden, invert(pose_to_matrix(frames["car0"].true_pose)))
+    hidden = hidden[np.abs(hidden[:, :2]).max(axis=1) < 30]
+    assert len(hidden) > 0, f"seed {seed}: no car only the neighbour saw"
+    return frames, hidden

@@ -23,8 +23,9 @@ MAX_VEHICLES = 5
 #: The simulator's generation: raised whenever the scene a configuration produces changes (new
 #: props, materials, return model, ...). Caches of simulated scenes key on it, so a newer
 #: simulator never trains or evaluates on scenes an older one wrote.
-#: 1: flat streets of issue #2; 2: street clutter, kerbs and verges, materials (issue #16).
-SIM_VERSION = 2
+#: 1: flat streets of issue #2; 2: street clutter, kerbs and verges, materials (issue #16);
+#: 3: shrubbery belts on the verges.
+SIM_VERSION = 3
 
 
 def _check_int(name: str, value: object, low: int, high: int | None) -> None:

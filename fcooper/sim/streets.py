@@ -354,16 +354,29 @@ def verge(
     trees: bool = True,
     fence_p: float = 0.4,
 ) -> list[Prop]:
-    """Plants on a verge: bushes 3-12 m apart, trees 8-25 m apart (crowns kept behind
-    ``kerb_line``, the road edge's offset), and, with probability ``fence_p``, a picket or
-    mesh fence along the verge's near edge in 20-80 m stretches."""
+    """Plants on a verge: bushes 3-12 m apart; shrubbery belts, bushes shoulder to shoulder
+    (0.8-1.6 m apart) over 10-40 m with 20-80 m between belts, as real verges and front gardens
+    have (on KITTI's streets the detector took such belts for rows of cars); trees 8-25 m apart
+    (crowns kept behind ``kerb_line``, the road edge's offset); and, with probability
+    ``fence_p``, a picket or mesh fence along the verge's near edge in 20-80 m stretches."""
     line, props = bank.line, []
     hi = bank.near + max(bank.width - 1.0, 1.0)
+
+    def plant(s: float, d: float) -> None:
+        props.append(bush(*line.point(s, d), rng, float(bank.height(s, d)) - 0.1))
+
     s = float(rng.uniform(0.0, 8.0))
     while s < line.length:
-        d = float(rng.uniform(bank.near + 1.2, hi + 0.5))
-        props.append(bush(*line.point(s, d), rng, float(bank.height(s, d)) - 0.1))
+        plant(s, float(rng.uniform(bank.near + 1.2, hi + 0.5)))
         s += float(rng.uniform(3.0, 12.0))
+    s = float(rng.uniform(0.0, 60.0))
+    while s < line.length:
+        end = min(s + float(rng.uniform(10.0, 40.0)), line.length)
+        d = float(rng.uniform(bank.near + 1.2, hi))
+        while s < end:
+            plant(s, d + float(rng.uniform(-0.4, 0.4)))
+            s += float(rng.uniform(0.8, 1.6))
+        s = end + float(rng.uniform(20.0, 80.0))
     s = float(rng.uniform(0.0, 20.0))
     while trees and s < line.length:
         d = float(rng.uniform(bank.near + 1.0, hi + 1.0))

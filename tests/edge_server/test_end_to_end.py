@@ -23,13 +23,12 @@ from prometheus_client.parser import text_string_to_metric_families
 
 from fcooper.codec import WireFrame, encode
 from fcooper.frames import Frame
-from fcooper.geometry import bev_iou, invert, pose_to_matrix, transform_boxes
+from fcooper.geometry import bev_iou
 from fcooper.model.weights import SHIPPED_WEIGHTS, LoadedWeights, load_detector
 from fcooper.signing import HEADERS, generate_keys, load_private_key, sign_frame, upload_headers
-from fcooper.sim import SimConfig, simulate_frames
 from fcooper.vehicle import extract
 
-from ..conftest import EdgeStarter
+from ..conftest import EdgeStarter, neighbour_only_cars
 
 pytestmark = pytest.mark.slow
 
@@ -63,21 +62,7 @@ class Scene:
 @pytest.fixture(scope="module")
 def scene(tmp_path_factory: pytest.TempPathFactory) -> Scene:
     loaded = load_detector(SHIPPED_WEIGHTS)
-    config = SimConfig(scenario="multi-lane", vehicles=2, frames=1, lidar="hdl64", seed=20_001)
-    _, frames, labels = next(iter(simulate_frames(config)))
-    hidden = np.array(
-        [
-            lab.box
-            for lab in labels
-            if lab.cls == "car"
-            and lab.points.get("car1", 0) >= 20
-            and lab.points.get("car0", 0) == 0
-            and lab.id not in frames
-        ]
-    )
-    hidden = transform_boxes(hidden, invert(pose_to_matrix(frames["car0"].true_pose)))
-    hidden = hidden[np.abs(hidden[:, :2]).max(axis=1) < 30]  # inside the lite grid
-    assert len(hidden) > 0
+    frames, hidden = neighbour_only_cars()
     root = tmp_path_factory.mktemp("e2e-keys")
     keys = {}
     for vid in frames:

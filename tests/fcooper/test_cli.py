@@ -21,6 +21,7 @@ from fcooper.frames import (
     write_scene,
 )
 from fcooper.lab.inspection import summarize, visibility_text
+from fcooper.sim import SIM_VERSION
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -78,7 +79,7 @@ def test_evaluate_runs_from_any_directory(tmp_path: Path) -> None:
     )
     assert result.returncode == 0, result.stderr[-3000:]
     assert "# Evaluation — val split" in result.stdout and "lite.pt" in result.stdout
-    assert len(list((data / "val").iterdir())) == 6  # 3 scenarios x 2 sensors
+    assert len(list((data / f"sim{SIM_VERSION}" / "val").iterdir())) == 6  # 3 scenarios x 2 sensors
     assert list(cwd.iterdir()) == []
 
 

@@ -14,8 +14,9 @@ from fcooper.errors import ConfigError, InputError, ModelMismatchError
 from fcooper.geometry import bev_iou, invert, pose_to_matrix, transform_boxes
 from fcooper.model import Detector, get_preset
 from fcooper.model.weights import SHIPPED_WEIGHTS, load_detector
-from fcooper.sim import SimConfig, simulate_frames
 from fcooper.vehicle import extract
+
+from ..conftest import neighbour_only_cars
 
 MODEL = "tiny:test"
 
@@ -161,22 +162,8 @@ def test_a_car_only_the_neighbour_sees_is_found_with_it() -> None:
     """The shipped weights on a simulated test scene: VFF and SFF find cars that only the
     neighbour's LiDAR hit, which the receiver alone does not."""
     loaded = load_detector(SHIPPED_WEIGHTS)
-    config = SimConfig(scenario="multi-lane", vehicles=2, frames=1, lidar="hdl64", seed=20_001)
-    _, frames, labels = next(iter(simulate_frames(config)))
+    frames, hidden = neighbour_only_cars()
     me, other = frames["car0"], frames["car1"]
-    hidden = np.array(
-        [
-            lab.box
-            for lab in labels
-            if lab.cls == "car"
-            and lab.points.get("car1", 0) >= 20
-            and lab.points.get("car0", 0) == 0
-            and lab.id not in frames
-        ]
-    )
-    hidden = transform_boxes(hidden, invert(pose_to_matrix(me.true_pose)))
-    hidden = hidden[np.abs(hidden[:, :2]).max(axis=1) < 30]  # inside the lite grid
-    assert len(hidden) > 0
 
     def found(kind: str, neighbours: list[WireFrame]) -> int:
         det = loaded.detector
