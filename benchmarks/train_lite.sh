@@ -4,7 +4,8 @@
 #   bash benchmarks/train_lite.sh                  # -> runs/recipe/lite.pt (+ lite.json)
 #   WEIGHTS_OUT=fcooper/weights/lite.pt bash benchmarks/train_lite.sh   # what ships
 #
-# Stages (each resumes from its checkpoint if interrupted; rerun the same command):
+# Stages (rerun the same command after an interruption: a finished stage, whose weights file
+# exists, is skipped, and an unfinished one resumes from its last checkpoint):
 #   1. single vehicle, 6000 steps, from random weights;
 #   2. fused fine-tune from stage 1: each sample draws a mode (none, none, vff, sff, raw) and
 #      1..K neighbours, believed poses perturbed (0.2 m, 1 deg), 2400 steps;
@@ -30,12 +31,20 @@ fi
 COMMON=(--preset lite --scenes "$SCENES" --frames "$FRAMES" --data-root "$OUT/data" --threads "$THREADS" --seed 0)
 FUSED=(--lr 5e-4 --fusion none,none,vff,sff,raw --pose-noise-m 0.2 --pose-noise-deg 1)
 
-"$PY" -m fcooper train "${COMMON[@]}" --steps "$STEPS1" --val-every "$VAL" \
-    --out "$OUT/lite1" --weights-out "$OUT/lite1/lite.pt"
-"$PY" -m fcooper train "${COMMON[@]}" "${FUSED[@]}" --steps "$STEPS2" --val-every "$VAL" \
-    --init-weights "$OUT/lite1/lite.pt" --out "$OUT/lite2" --weights-out "$OUT/lite2/lite.pt"
-"$PY" -m fcooper train "${COMMON[@]}" "${FUSED[@]}" --steps "$STEPS2" --val-every "$VAL" \
-    --init-weights "$OUT/lite2/lite.pt" --out "$OUT/lite3" --weights-out "$WEIGHTS_OUT"
+stage() {  # stage WEIGHTS ARGS...: train unless WEIGHTS is there already
+    local weights=$1
+    shift
+    if [ -f "$weights" ]; then
+        echo "done already: $weights"
+    else
+        "$PY" -m fcooper train "${COMMON[@]}" --resume "$@" --weights-out "$weights"
+    fi
+}
+stage "$OUT/lite1/lite.pt" --steps "$STEPS1" --val-every "$VAL" --out "$OUT/lite1"
+stage "$OUT/lite2/lite.pt" "${FUSED[@]}" --steps "$STEPS2" --val-every "$VAL" \
+    --init-weights "$OUT/lite1/lite.pt" --out "$OUT/lite2"
+stage "$WEIGHTS_OUT" "${FUSED[@]}" --steps "$STEPS2" --val-every "$VAL" \
+    --init-weights "$OUT/lite2/lite.pt" --out "$OUT/lite3"
 "$PY" -m fcooper rank-channels --weights "$WEIGHTS_OUT" --data-root "$OUT/data" --scenes 1 \
     --frames "$FRAMES" --threads "$THREADS"
 RECIPE="bash benchmarks/train_lite.sh"

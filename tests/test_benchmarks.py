@@ -215,3 +215,8 @@ def test_train_recipe_smoke(tmp_path: Path) -> None:
     assert "lite2" in stage2["file"] and "--fusion" in stage2["command"]
     assert "lite1" in stage2["init_weights"]["file"]  # stage 1's record nests inside stage 2's
     assert "--init-weights" not in stage2["init_weights"]["command"]  # from scratch
+    again = subprocess.run(
+        ["bash", str(ROOT / "benchmarks" / "train_lite.sh")],
+        capture_output=True, text=True, check=False, env=env, timeout=600,
+    )  # fmt: skip
+    assert again.returncode == 0 and again.stdout.count("done already") == 3  # nothing retrained
