@@ -51,7 +51,6 @@ __all__ = [
     "KERB_HEIGHT_M",
     "Prop",
     "bicycle",
-    "bin",
     "bollard",
     "building",
     "bush",
@@ -70,6 +69,7 @@ __all__ = [
     "traffic_light",
     "tree",
     "wall",
+    "waste_bin",
 ]
 
 #: Default kerb (sidewalk, island) height above the road, metres.
@@ -378,7 +378,7 @@ def bollard(x: float, y: float, z: float = 0.0, height: float = 0.9) -> Prop:
     return _prop(translate(cylinder(0.1, height, METAL, sections=8), (x, y, z)))
 
 
-def bin(x: float, y: float, yaw: float, rng: np.random.Generator, z: float = 0.0) -> Prop:
+def waste_bin(x: float, y: float, yaw: float, rng: np.random.Generator, z: float = 0.0) -> Prop:
     """A wheelie bin (60 %; 0.58 x 0.74 m, 1.07 m, plastic, slightly tapered) or a round steel
     litter bin (r 0.3 m, 0.9 m tall)."""
     if rng.random() < 0.6:

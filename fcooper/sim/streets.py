@@ -21,7 +21,6 @@ from fcooper.sim.scenery import (
     KERB_HEIGHT_M,
     Prop,
     bicycle,
-    bin,
     bollard,
     building,
     bush,
@@ -34,6 +33,7 @@ from fcooper.sim.scenery import (
     sign,
     slab,
     tree,
+    waste_bin,
 )
 from fcooper.sim.traffic import Lane
 from fcooper.sim.vehicles import VehicleShape, sample_vehicle
@@ -318,7 +318,7 @@ def street_clutter(
                 used += 0.7
         elif kind == "bin":
             d = near + 0.5 if rng.random() < 0.5 else far - 0.5
-            props.append(bin(*line.point(s, d), line.outward, rng, z))
+            props.append(waste_bin(*line.point(s, d), line.outward, rng, z))
         elif kind == "sign":
             props.append(sign(*line.point(s, near + 0.35), facing, rng, z))
         elif kind == "post":

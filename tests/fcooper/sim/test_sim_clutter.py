@@ -15,7 +15,6 @@ from fcooper.sim.raycast import RayCaster
 from fcooper.sim.scenery import (
     Prop,
     bicycle,
-    bin,
     bollard,
     bush,
     cyclist,
@@ -28,6 +27,7 @@ from fcooper.sim.scenery import (
     traffic_light,
     tree,
     wall,
+    waste_bin,
 )
 
 Builder = Callable[[np.random.Generator], Prop]
@@ -39,7 +39,7 @@ _BUILDERS: dict[str, tuple[Builder, tuple[tuple[float, float], ...], int]] = {
     "sign": (lambda r: sign(0, 0, 0, r), ((0.05, 0.1), (0.6, 0.9), (2.3, 3.0)), 60),
     "light": (lambda r: traffic_light(0, 0, 0), ((0.3, 0.5), (0.3, 0.4), (3.5, 3.7)), 60),
     "bollard": (lambda r: bollard(0, 0), ((0.2, 0.2), (0.2, 0.2), (0.8, 1.1)), 40),
-    "bin": (lambda r: bin(0, 0, 0, r), ((0.55, 0.75), (0.55, 0.75), (0.85, 1.1)), 40),
+    "bin": (lambda r: waste_bin(0, 0, 0, r), ((0.55, 0.75), (0.55, 0.75), (0.85, 1.1)), 40),
     "pedestrian": (lambda r: pedestrian(0, 0, 0, r), ((0.15, 0.5), (0.4, 0.7), (1.5, 1.9)), 100),
     "bicycle": (lambda r: bicycle(0, 0, 0, r), ((1.6, 1.85), (0.55, 0.65), (1.0, 1.1)), 300),
     "cyclist": (lambda r: cyclist(0, 0, 0, r), ((1.6, 1.85), (0.55, 0.7), (1.55, 1.85)), 320),
