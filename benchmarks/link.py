@@ -311,9 +311,10 @@ def main() -> None:
     log = StepLog("link")
     presets = QUICK["presets"] if args.quick else PRESETS
     sizes = QUICK["sizes"] if args.quick else SIZES
-    senders = [1, QUICK["senders"] if args.quick else SENDERS]
+    many = QUICK["senders"] if args.quick else SENDERS
     repeats = 1 if args.quick else args.repeats
-    assert isinstance(presets, list) and isinstance(sizes, list)
+    assert isinstance(presets, list) and isinstance(sizes, list) and isinstance(many, int)
+    senders = [1, many]
     rows = asyncio.run(_proxy_runs(presets, sizes, senders, repeats, args.seed, log))
     tc_reason = "left out (--no-tc)" if args.no_tc else tc_unavailable()
     if tc_reason is None:
