@@ -31,7 +31,9 @@ def test_a_fleet_is_replayed_and_fused(
 ) -> None:
     out = tmp_path / "report.json"
     args = ["--frames", str(fleet.scene), "--server", edge, "--keys-dir", str(fleet.keys)]
-    result = run_client(*args, "--link", link, "--rate", "2", "--report", str(out))
+    # 1 Hz, the rate a fleet uploads at: at 2 Hz a capture whose vehicle was still waiting for
+    # its previous answer (1-1.6 s on a box whose other core was busy) was dropped.
+    result = run_client(*args, "--link", link, "--rate", "1", "--report", str(out))
     assert result.returncode == 0, result.stderr + result.stdout
     report = _report(out)
     assert report["outcome"] == "ok" and report["vehicles"] == ["car0", "car1", "car2"]
