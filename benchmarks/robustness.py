@@ -26,6 +26,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
 from fcooper.cooperative import CooperativeDetector, FusionSettings
+from fcooper.errors import ConfigError
 from fcooper.lab.datasets import DataSpec, default_data_root, scene_set
 from fcooper.lab.evaluate import eval_frames, overall_ap
 from fcooper.lab.machine import (
@@ -104,7 +105,7 @@ def _crossover(results: dict[str, dict[str, APs]], single: APs, lidar: str) -> s
         k.removeprefix("drift ")
         for k, by in results.items()
         if k.startswith("drift")
-        and all(by[m][0].get(f"{lidar}/all", math.nan) > floor for m in MODES)
+        and all(ap[0].get(f"{lidar}/all", math.nan) > floor for ap in by.values())
     ]
     return ", ".join(keep) or "none"
 
@@ -154,7 +155,18 @@ def _skewed(spec: DataSpec, steps: int, grid: VoxelGrid, setting: str) -> list[S
 
 
 def main() -> None:
-    args = benchmark_options(__doc__, OUT, weights=WEIGHTS, scenes=SCENES, frames=FRAMES, data=DATA)
+    args = benchmark_options(
+        __doc__,
+        OUT,
+        weights=WEIGHTS,
+        scenes=SCENES,
+        frames=FRAMES,
+        data=DATA,
+        modes=",".join(MODES),
+    )
+    modes = tuple(args.modes.split(","))
+    if "vff" not in modes or not set(modes) <= set(MODES):
+        raise ConfigError(f"--modes must include vff and be among {', '.join(MODES)}")
     loaded = load_detector(args.weights)
     grid = loaded.detector.config.grid
     results: dict[str, dict[str, APs]] = {}
@@ -169,7 +181,7 @@ def main() -> None:
         )
         key = f"drift {metres:g} m {degrees:g} deg"
         samples = _scenes(spec, grid, key)
-        results[key] = {m: _ap(coop, samples, m, key) for m in MODES}
+        results[key] = {m: _ap(coop, samples, m, key) for m in modes}
         if (metres, degrees) == (0.0, 0.0):
             single = _ap(coop, samples, "none", key)  # the floor fusion must stay above
             exact = samples
@@ -179,19 +191,19 @@ def main() -> None:
     for metres, degrees in SENDER_OFFSET:
         moved = _offset_senders(exact, metres, degrees)
         key = f"sender offset {metres:g} m {degrees:g} deg"
-        results[key] = {m: _ap(coop, moved, m, key) for m in MODES}
+        results[key] = {m: _ap(coop, moved, m, key) for m in modes}
         LOG(_summary(key, results[key]))
     skew_spec = DataSpec(args.data, args.scenes, args.frames + max(SKEW_STEPS), rate_hz=SKEW_HZ)
     lenient = CooperativeDetector(loaded.detector, FusionSettings(max_skew=1.0))
     for steps in SKEW_STEPS:
         key = f"skew {1000 * steps / SKEW_HZ:g} ms"
         samples = _skewed(skew_spec, steps, grid, key)
-        results[key] = {m: _ap(lenient, samples, m, key) for m in MODES}
+        results[key] = {m: _ap(lenient, samples, m, key) for m in modes}
         LOG(_summary(key, results[key]))
 
     info = machine_info()
     cols = [
-        f"{m} {li} {r}" for m in MODES for li in ("vlp16", "hdl64") for r in ("near", "far", "all")
+        f"{m} {li} {r}" for m in modes for li in ("vlp16", "hdl64") for r in ("near", "far", "all")
     ]
     lines = [
         "# Robustness: GPS/IMU drift and capture-time skew",
@@ -210,7 +222,7 @@ def main() -> None:
     ]
     for setting, by_mode in results.items():
         cells = []
-        for m in MODES:
+        for m in modes:
             for li in ("vlp16", "hdl64"):
                 for r in ("near", "far", "all"):
                     ap = by_mode[m][0].get(f"{li}/{r}", math.nan)
@@ -231,13 +243,13 @@ def main() -> None:
         f"vehicle VLP-16 {percent(single[1].get('vlp16/all', math.nan))}, HDL-64E "
         f"{percent(single[1].get('hdl64/all', math.nan))}:",
         "",
-        "| setting | " + " | ".join(f"{m} {li}" for m in MODES for li in ("vlp16", "hdl64")) + " |",
-        "|---|" + "---:|" * (2 * len(MODES)),
+        "| setting | " + " | ".join(f"{m} {li}" for m in modes for li in ("vlp16", "hdl64")) + " |",
+        "|---|" + "---:|" * (2 * len(modes)),
     ]
     for setting, by_mode in results.items():
         cells = [
             percent(by_mode[m][1].get(f"{li}/all", math.nan))
-            for m in MODES
+            for m in modes
             for li in ("vlp16", "hdl64")
         ]
         lines.append(f"| {setting} | " + " | ".join(cells) + " |")
@@ -278,7 +290,7 @@ def main() -> None:
         (axes[1], skew_keys, [1000 * s / SKEW_HZ for s in SKEW_STEPS], "capture skew (ms)"),
     )
     for ax, keys, xs, label in panels:
-        for m in MODES:
+        for m in modes:
             for li in ("vlp16", "hdl64"):
                 ax.plot(
                     xs,

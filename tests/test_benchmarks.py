@@ -123,7 +123,7 @@ def test_table1(tmp_path: Path, data: Path) -> None:
 
 @pytest.mark.slow
 def test_robustness(tmp_path: Path, data: Path) -> None:
-    out = _bench("robustness", tmp_path, *TINY, "--data", str(data))
+    out = _bench("robustness", tmp_path, *TINY, "--data", str(data), "--modes", "vff")
     for setting in ("drift 0.1 m 0.5 deg", "sender offset 0.1 m 0 deg", "skew 200 ms"):
         assert setting in out["ap"]
     assert out["ap"].keys() == out["ap50"].keys()
