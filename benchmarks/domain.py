@@ -31,8 +31,7 @@ import numpy as np
 import numpy.typing as npt
 
 from fcooper.cooperative import CooperativeDetector
-from fcooper.frames import open_frames
-from fcooper.lab.datasets import DataSpec, SceneSet, default_data_root, scene_set
+from fcooper.lab.datasets import DataSpec, default_data_root, labelled_samples, scene_set
 from fcooper.lab.evaluate import eval_frames, operating_points, overall_ap
 from fcooper.lab.machine import (
     StepLog,
@@ -173,8 +172,7 @@ def main() -> None:
     medians = {"simulated": _median_intensity(simulated)}
     where = "/".join(Path(args.real).parts[-3:])
     if Path(args.real).is_dir():
-        source = open_frames(args.real)
-        real = list(SceneSet([source], grid, MIN_POINTS, GroundTruth.COOPERATIVE, True))
+        real = labelled_samples(args.real, grid, MIN_POINTS)
         rows += _measure(coop, real, RECORDED, "real KITTI")
         medians["real KITTI"] = _median_intensity(real)
         real_note = f"Real: {len(real)} KITTI frames from `{where}` (labelled camera view only)."

@@ -43,8 +43,7 @@ from fcooper.codec import (
 )
 from fcooper.cooperative import CooperativeDetector
 from fcooper.edge import FusionSettings, fuse_and_detect
-from fcooper.frames import open_frames
-from fcooper.lab.datasets import DataSpec, SceneSet, default_data_root, scene_set
+from fcooper.lab.datasets import DataSpec, default_data_root, labelled_samples, scene_set
 from fcooper.lab.evaluate import EvalFrame, overall_ap
 from fcooper.lab.machine import (
     StepLog,
@@ -193,7 +192,7 @@ def main() -> None:
     hdl = [s.receiver.points for s in samples if s.lidar == "hdl64"]
     sizes = {"simulated hdl64": _frame_sizes(det, loaded.model_id, hdl, S, ranking)}
     if Path(args.real).is_dir():
-        real = SceneSet([open_frames(args.real)], grid, MIN_POINTS, GroundTruth.COOPERATIVE, True)
+        real = labelled_samples(args.real, grid, MIN_POINTS)
         clouds = [s.receiver.points for s in real]
         sizes[f"real KITTI ({len(clouds)} frames)"] = _frame_sizes(
             det, loaded.model_id, clouds, S, ranking

@@ -35,9 +35,8 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from fcooper.frames import open_frames
 from fcooper.geometry import points_in_boxes
-from fcooper.lab.datasets import DataSpec, SceneSet, default_data_root, scene_set
+from fcooper.lab.datasets import DataSpec, default_data_root, labelled_samples, scene_set
 from fcooper.lab.machine import (
     StepLog,
     benchmark_options,
@@ -175,7 +174,7 @@ def main() -> None:
     rows.append(summarise("simulated", "all / hdl64", hdl))
     where = "/".join(Path(args.real).parts[-3:])
     if Path(args.real).is_dir():
-        real = list(SceneSet([open_frames(args.real)], grid, 5, GroundTruth.COOPERATIVE, True))
+        real = labelled_samples(args.real, grid, 5)
         rows.append(summarise("real KITTI", "hdl64", real))
         real_note = f"Real: {len(real)} KITTI frames from `{where}`."
     else:

@@ -39,6 +39,7 @@ __all__ = [
     "DataSpec",
     "SceneSet",
     "default_data_root",
+    "labelled_samples",
     "scene_set",
     "split_captures",
 ]
@@ -215,3 +216,9 @@ def split_captures(source: FrameSource, val_share: float) -> tuple[list[int], li
         return labelled, labelled if len(labelled) < 2 else []
     n_val = min(len(labelled) - 1, max(1, math.ceil(val_share * len(labelled))))
     return labelled[:-n_val], labelled[-n_val:]
+
+
+def labelled_samples(path: Path, grid: VoxelGrid, min_points: int) -> list[Sample]:
+    """Every labelled receiver sample of the recorded frame directory ``path`` (any layout
+    :func:`fcooper.frames.open_frames` reads, e.g. KITTI), cooperative ground truth."""
+    return list(SceneSet([open_frames(path)], grid, min_points, GroundTruth.COOPERATIVE, True))
