@@ -111,6 +111,14 @@ def replay(
     clock: Annotated[
         str, typer.Option(help="Capture times sent: wall (the wall clock) | scene (as recorded).")
     ] = "wall",
+    pose_sigma: Annotated[
+        str | None,
+        typer.Option(
+            metavar="M,DEG",
+            help="GPS/IMU accuracy sent with each pose, for the edge's pose gate "
+            "[default: the directory's recorded pose-noise sigmas, else none].",
+        ),
+    ] = None,
     timeout: Annotated[float, typer.Option(help="Seconds to wait for one answer.")] = 10.0,
     retries: Annotated[
         int, typer.Option(help="Retries of a frame on 429/503 or a connection reset.")
@@ -152,6 +160,7 @@ def _replay(
     vehicles: str | None,
     precompute: bool,
     clock: str,
+    pose_sigma: str | None,
     timeout: float,
     retries: int,
     weights: Path | None,
@@ -162,7 +171,12 @@ def _replay(
         raise _UsageError("--frames DIR and --server URL are required (see vehicle-client --help)")
     import torch
 
-    from vehicle_client.config import ClientConfig, channel_ranking, parse_channels
+    from vehicle_client.config import (
+        ClientConfig,
+        channel_ranking,
+        parse_channels,
+        parse_pose_sigma,
+    )
     from vehicle_client.render import fleet_table, frame_line, report_tables
     from vehicle_client.session import prepare, run, write_report
 
@@ -189,6 +203,7 @@ def _replay(
         else tuple(v.strip() for v in vehicles.split(",") if v.strip()),
         precompute=precompute,
         clock=clock,
+        pose_sigma=parse_pose_sigma(pose_sigma),
         timeout_s=timeout,
         retries=retries,
         weights=weights,

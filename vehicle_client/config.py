@@ -16,7 +16,14 @@ from pathlib import Path
 from fcooper.codec import COMPRESSIONS, DTYPES
 from fcooper.errors import ConfigError
 
-__all__ = ["KIND_OF_MODE", "MODES", "ClientConfig", "channel_ranking", "parse_channels"]
+__all__ = [
+    "KIND_OF_MODE",
+    "MODES",
+    "ClientConfig",
+    "channel_ranking",
+    "parse_channels",
+    "parse_pose_sigma",
+]
 
 KIND_OF_MODE: dict[str, str | None] = {
     "vff": "voxel",
@@ -69,6 +76,21 @@ def parse_channels(text: str | None, ranking: list[int] | None) -> tuple[int, ..
     return chosen
 
 
+def parse_pose_sigma(text: str | None) -> tuple[float, float] | None:
+    """``"M,DEG"`` (e.g. ``"0.2,0.5"``): the GPS/IMU accuracy a vehicle reports with its
+    poses, metres and degrees; None or ``""``: none given."""
+    if not text:
+        return None
+    parts = text.split(",")
+    try:
+        if len(parts) != 2:
+            raise ValueError
+        m, deg = (float(p) for p in parts)
+    except ValueError:
+        raise ConfigError(f"pose_sigma: expected M,DEG (e.g. 0.2,0.5), got {text!r}") from None
+    return (m, deg)
+
+
 @dataclass(frozen=True)
 class ClientConfig:
     """One replay of a frame directory against one edge.
@@ -90,6 +112,9 @@ class ClientConfig:
     clock:         ``wall``: capture time = the wall-clock instant of the capture (a GPS
                    clock; re-runs against one edge keep time moving forward); ``scene``: the
                    times recorded in the directory.
+    pose_sigma:    the GPS/IMU accuracy (metres, degrees) sent with every pose, for the edge's
+                   pose gate; None: each frame's recorded pose-noise sigmas where the
+                   directory has them (simulated scenes), else none.
     timeout_s:     give up on one answer after this; retries: attempts after the first for
                    transient failures; max_retry_after_s caps the edge's ``Retry-After``.
     """
@@ -116,6 +141,7 @@ class ClientConfig:
     retries: int = 3
     max_retry_after_s: float = 5.0
     weights: Path | None = None
+    pose_sigma: tuple[float, float] | None = None
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -144,6 +170,10 @@ class ClientConfig:
             raise ConfigError(f"timeout_s must be > 0, got {self.timeout_s}")
         if self.retries < 0:
             raise ConfigError(f"retries must be >= 0, got {self.retries}")
+        if self.pose_sigma is not None and not all(
+            math.isfinite(v) and v >= 0 for v in self.pose_sigma
+        ):
+            raise ConfigError(f"pose_sigma must be finite and >= 0, got {self.pose_sigma}")
         if not self.server.startswith(("http://", "https://")):
             raise ConfigError(f"server must be an http:// or https:// URL, got {self.server!r}")
 

@@ -33,7 +33,7 @@ from vehicle_client.errors import Action, RefusedError
 from vehicle_client.link import Link
 from vehicle_client.upload import Pose, Sent, Uploader, seq_counter
 
-__all__ = ["Fleet", "FrameRecord", "Prepared", "VehicleProgress", "extract_frame"]
+__all__ = ["Fleet", "FrameRecord", "Prepared", "VehicleProgress", "extract_frame", "pose_sigma"]
 
 # The first capture is due this long after the run starts: connections and the worker thread
 # are up by then, so capture 0 is not late for reasons of the emulation.
@@ -121,6 +121,16 @@ class VehicleProgress:
 def _pose(frame: Frame) -> Pose:
     x, y, z, roll, pitch, yaw = (float(v) for v in frame.pose)
     return (x, y, z, roll, pitch, yaw)
+
+
+def pose_sigma(frame: Frame, configured: tuple[float, float] | None) -> tuple[float, float] | None:
+    """The GPS/IMU accuracy sent with ``frame``'s pose (metres, degrees): ``configured``
+    (``--pose-sigma``) if given, else the sigmas the directory recorded with the frame's pose
+    noise (simulated scenes), else None (not reported: the edge's pose gate passes it)."""
+    if configured is not None:
+        return configured
+    noise = frame.pose_noise
+    return None if noise is None else (float(noise.sigma_m), float(noise.sigma_deg))
 
 
 class Fleet:
@@ -305,7 +315,9 @@ class Fleet:
         record.elements = ex.payload.elements
         progress.state = "upload"
         sending = time.perf_counter()
-        sent = await uploader.send(ex.payload, record.t, _pose(prepared.frame))
+        frame = prepared.frame
+        sigma = pose_sigma(frame, self.config.pose_sigma)
+        sent = await uploader.send(ex.payload, record.t, _pose(frame), sigma)
         self._keep(record, sent, sending)
         progress.state = "waiting"
         if sent.status == "ok":

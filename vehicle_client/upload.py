@@ -93,14 +93,26 @@ class Uploader:
         self._rng = rng or random.Random(0)
 
     def request(
-        self, payload: Payload, seq: int, t: float, pose: Pose
+        self,
+        payload: Payload,
+        seq: int,
+        t: float,
+        pose: Pose,
+        pose_sigma: tuple[float, float] | None = None,
     ) -> tuple[bytes, dict[str, str]]:
-        """The body and headers of one frame."""
-        frame = WireFrame(self.vehicle_id, seq, t, pose, self.model_id, payload)
+        """The body and headers of one frame (``pose_sigma``: the GPS/IMU accuracy reported
+        with ``pose``, metres and degrees; None: not reported)."""
+        frame = WireFrame(self.vehicle_id, seq, t, pose, self.model_id, payload, pose_sigma)
         body = encode(frame, compression=self.compression, dtype=self.dtype)
         return body, upload_headers(self.key, self.vehicle_id, seq, t, body, self.compression)
 
-    async def send(self, payload: Payload, t: float, pose: Pose) -> Sent:
+    async def send(
+        self,
+        payload: Payload,
+        t: float,
+        pose: Pose,
+        pose_sigma: tuple[float, float] | None = None,
+    ) -> Sent:
         """Upload one frame, retrying transient failures; never raises for a refusal (the
         :class:`Sent` says what to do), only :class:`UnreachableError` when nothing listens."""
         backoff = 0.0
@@ -108,7 +120,7 @@ class Uploader:
         for attempt in range(self.retries + 1):
             seq = next(self._seqs)
             start = time.perf_counter()
-            body, headers = self.request(payload, seq, t, pose)
+            body, headers = self.request(payload, seq, t, pose, pose_sigma)
             encoded = time.perf_counter()
             sent = Sent("retry", seq, attempt + 1, wire_bytes=len(body))
             sent.times_ms["encode"] = 1e3 * (encoded - start)

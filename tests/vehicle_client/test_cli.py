@@ -140,6 +140,8 @@ def test_keygen_writes_a_pair_and_says_how_to_enrol_it(
         (["--frames", ".", "--server", "http://h", "--mode", "fast"], 1, ["--mode"]),
         (["--frames", ".", "--server", "http://h", "--rate", "0"], 1, ["--rate"]),
         (["--frames", ".", "--server", "h:1"], 1, ["--server", "http://"]),
+        (["--frames", ".", "--server", "http://h", "--pose-sigma", "0.2"], 1, ["--pose-sigma"]),
+        (["--frames", ".", "--server", "http://h", "--pose-sigma=-1,0"], 1, ["--pose-sigma"]),
         (["keygen", "car 7", "--out", "k"], 2, ["VEHICLE_ID"]),
     ],
 )

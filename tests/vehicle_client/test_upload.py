@@ -11,9 +11,11 @@ import httpx
 import numpy as np
 import pytest
 
-from fcooper.codec import BoxesPayload
+from fcooper.codec import BoxesPayload, decode
+from fcooper.frames import Frame, PoseNoise
 from fcooper.signing import HEADERS, generate_keys, load_private_key, load_public_key, verify_frame
 from vehicle_client.errors import Action, UnreachableError, action_for
+from vehicle_client.replay import pose_sigma
 from vehicle_client.upload import Sent, Uploader
 
 POSE = (1.0, 2.0, 1.7, 0.0, 0.0, 0.5)
@@ -44,7 +46,7 @@ def _send(
                 max_retry_after_s=0.01,
                 seqs=itertools.count(100),
             )
-            return await uploader.send(PAYLOAD, 12.0, POSE)
+            return await uploader.send(PAYLOAD, 12.0, POSE, kw.get("pose_sigma"))  # type: ignore[arg-type]
 
     return asyncio.run(go()), seen
 
@@ -78,6 +80,21 @@ def test_a_signed_frame_carries_its_headers(tmp_path: Path) -> None:
         load_public_key(pair.public), h[HEADERS.signature], "car0", 100, 12.0, seen[0].content
     )
     assert sent.times_ms["round_trip"] >= 0 and sent.answer == ANSWER
+
+
+@pytest.mark.parametrize("sigma", [None, (0.3, 0.5)])
+def test_the_pose_sigma_goes_on_the_wire(sigma: tuple[float, float] | None) -> None:
+    sent, seen = _send(_replies(httpx.Response(200, json=ANSWER)), pose_sigma=sigma)
+    frame = decode(seen[0].content, compression="zstd")
+    assert sent.status == "ok" and frame.pose_sigma == sigma and frame.pose == POSE
+
+
+def test_the_sigma_sent_is_the_flag_else_the_recorded_noise() -> None:
+    noise = PoseNoise(0.2, 1.0, np.zeros(6))
+    frame = Frame("car0", 0, 0.0, np.zeros((1, 4), np.float32), np.zeros(6), noise)
+    assert pose_sigma(frame, (0.5, 0.1)) == (0.5, 0.1)
+    assert pose_sigma(frame, None) == (0.2, 1.0)
+    assert pose_sigma(Frame("car0", 0, 0.0, frame.points, frame.pose), None) is None
 
 
 @pytest.mark.parametrize("status_code", ["rate_limited", "saturated"])
