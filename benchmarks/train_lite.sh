@@ -11,8 +11,8 @@
 #      1..K neighbours, believed poses perturbed (0.2 m, 1 deg), 2400 steps;
 #   3. the same again from stage 2, 2400 steps;
 # then the SFF channel ranking goes into the manifest, and the manifest records this recipe
-# (`recipe`: the command; the stages' own commands, seeds and metrics nest under
-# `init_weights`). Scenes are simulated from the fixed train / val seeds on first use into
+# (`recipe`: the command; `commit`: the code's git commit, at the end of the run; the stages'
+# own commands, seeds and metrics nest under `init_weights`). Scenes are simulated from the fixed train / val seeds on first use into
 # $OUT/data. About 2.5 h on one core of the 2-core session box (THREADS=2 on an idle box).
 #
 # RECIPE_SMOKE=1 runs every stage for 2 steps on one scene per scenario and sensor (the test
@@ -49,12 +49,13 @@ stage "$WEIGHTS_OUT" "${FUSED[@]}" --steps "$STEPS2" --val-every "$VAL" \
     --frames "$FRAMES" --threads "$THREADS"
 RECIPE="bash benchmarks/train_lite.sh"
 [ "${RECIPE_SMOKE:-0}" = 1 ] && RECIPE="RECIPE_SMOKE=1 $RECIPE"
-"$PY" - "$WEIGHTS_OUT" "$RECIPE" <<'EOF'
+COMMIT=$(git describe --always --dirty 2>/dev/null || echo unknown)  # the code that trained
+"$PY" - "$WEIGHTS_OUT" "$RECIPE" "$COMMIT" <<'EOF'
 import sys
 from pathlib import Path
 
 from fcooper.model.weights import update_manifest
 
-update_manifest(Path(sys.argv[1]), {"recipe": sys.argv[2]})
+update_manifest(Path(sys.argv[1]), {"recipe": sys.argv[2], "commit": sys.argv[3]})
 EOF
 echo "trained: $WEIGHTS_OUT"

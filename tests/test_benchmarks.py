@@ -210,6 +210,7 @@ def test_train_recipe_smoke(tmp_path: Path) -> None:
     assert result.returncode == 0, result.stderr[-3000:]
     manifest = json.loads((tmp_path / "lite.json").read_text())
     assert manifest["recipe"] == "RECIPE_SMOKE=1 bash benchmarks/train_lite.sh"
+    assert manifest["commit"] != "unknown"  # the code that trained (git describe)
     assert len(manifest["channel_ranking"]) == 64
     stage2 = manifest["init_weights"]
     assert "lite2" in stage2["file"] and "--fusion" in stage2["command"]
