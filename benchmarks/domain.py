@@ -31,8 +31,9 @@ import numpy as np
 import numpy.typing as npt
 
 from fcooper.cooperative import CooperativeDetector
+from fcooper.geometry import points_in_boxes
 from fcooper.lab.datasets import DataSpec, default_data_root, labelled_samples, scene_set
-from fcooper.lab.evaluate import eval_frames, operating_points, overall_ap
+from fcooper.lab.evaluate import EvalFrame, eval_frames, operating_points, overall_ap
 from fcooper.lab.machine import (
     StepLog,
     benchmark_options,
@@ -40,6 +41,7 @@ from fcooper.lab.machine import (
     run_benchmark,
     write_results,
 )
+from fcooper.lab.metrics import IOU_FUNCTIONS, match_frame
 from fcooper.lab.report import percent
 from fcooper.lab.samples import GroundTruth, Sample
 from fcooper.model.weights import SHIPPED_WEIGHTS, display_path, load_detector
@@ -54,6 +56,11 @@ SEED = 0  # the random intensities
 REAL = Path(__file__).resolve().parents[2] / "shared" / "realdata" / "kitti" / "training"
 DATA = default_data_root()
 OUT = Path(__file__).parent / "results" / "domain"
+# What lies under a false positive on the real frames: fewer points than this in its footprint
+# (from its floor up to 3 m) is "nearly empty"; points reaching less than LOW_M above its floor
+# are "low" (ground rising off the sensor's plane, kerbs, verges); anything else is "tall".
+EMPTY_POINTS = 10
+LOW_M = 0.5
 # -------------------------------------------------------------------------------------------
 
 Points = npt.NDArray[np.float32]
@@ -107,12 +114,15 @@ def _median_intensity(samples: list[Sample]) -> float:
 
 def _measure(
     coop: CooperativeDetector, samples: list[Sample], variants: dict[str, Change | None], name: str
-) -> list[dict[str, Any]]:
-    rows = []
+) -> tuple[list[dict[str, Any]], list[EvalFrame]]:
+    """The rows of every variant, and the evaluated frames of the first (unchanged) one."""
+    rows: list[dict[str, Any]] = []
+    first: list[EvalFrame] = []
     for variant, change in variants.items():
         frames = eval_frames(
             coop, _changed(samples, change), "none", progress=LOG.counter(f"{name}: {variant}")
         )
+        first = first or frames
         ap = overall_ap(frames)
         for lidar, op in operating_points(frames, "gt", MIN_SCORE).items():
             rows.append({
@@ -126,7 +136,43 @@ def _measure(
                 "recall_07": op.recall[0.7],
                 "ap_07": ap.get(f"{lidar}/all", math.nan),
             })  # fmt: skip
-    return rows
+    return rows, first
+
+
+def _anatomy(samples: list[Sample], frames: list[EvalFrame]) -> dict[str, dict[str, float]]:
+    """Per kind (see EMPTY_POINTS, LOW_M): the false positives at score >= MIN_SCORE (as
+    counted in the rows), their median range from the sensor and median score."""
+    found: dict[str, list[tuple[float, float]]] = {"nearly empty": [], "low": [], "tall": []}
+    for sample, f in zip(samples, frames, strict=True):
+        gt, ignore = f.truths["gt"]
+        keep = np.flatnonzero(f.scores >= MIN_SCORE)
+        keep = keep[np.argsort(-f.scores[keep], kind="stable")]  # match_frame's order
+        excluded = None if f.excluded is None else f.excluded[keep]
+        boxes, scores = f.boxes[keep], f.scores[keep]
+        m = match_frame(boxes, scores, gt, 0.5, IOU_FUNCTIONS["bev"], ignore, excluded)
+        false = ~m.tp & ~m.ignored
+        floors = boxes[false, 2] - boxes[false, 5] / 2
+        columns = boxes[false].copy()  # each footprint from 0.3 m below its floor to 3 m above
+        columns[:, 2], columns[:, 5] = floors + 1.35, 3.3
+        inside = points_in_boxes(sample.receiver.points, columns)
+        z = sample.receiver.points[:, 2]
+        picked = zip(boxes[false], scores[false], floors, inside, strict=True)
+        for box, score, floor, mask in picked:
+            if mask.sum() < EMPTY_POINTS:
+                kind = "nearly empty"
+            elif z[mask].max() - floor < LOW_M:
+                kind = "low"
+            else:
+                kind = "tall"
+            found[kind].append((float(np.hypot(box[0], box[1])), float(score)))
+    return {
+        kind: {
+            "fp": len(v),
+            "range_m": float(np.median([r for r, _ in v])) if v else math.nan,
+            "score": float(np.median([s for _, s in v])) if v else math.nan,
+        }
+        for kind, v in found.items()
+    }
 
 
 def _verdicts(rows: list[dict[str, Any]]) -> list[str]:
@@ -168,16 +214,19 @@ def main() -> None:
         scene_set("test", spec, grid, MIN_POINTS, GroundTruth.COOPERATIVE,
                   progress=LOG.counter("simulate test scenes"))
     )  # fmt: skip
-    rows = _measure(coop, simulated, SIMULATED, "simulated")
+    rows, _ = _measure(coop, simulated, SIMULATED, "simulated")
     medians = {"simulated": _median_intensity(simulated)}
     where = "/".join(Path(args.real).parts[-3:])
     if Path(args.real).is_dir():
         real = labelled_samples(args.real, grid, MIN_POINTS)
-        rows += _measure(coop, real, RECORDED, "real KITTI")
+        real_rows, real_frames = _measure(coop, real, RECORDED, "real KITTI")
+        rows += real_rows
+        anatomy = _anatomy(real, real_frames)
         medians["real KITTI"] = _median_intensity(real)
         real_note = f"Real: {len(real)} KITTI frames from `{where}` (labelled camera view only)."
     else:
         real_note = f"Real: no frames at `{where}` (absent here), so no real rows."
+        anatomy = {}
     lines = [
         "# Reflectance and real LiDAR: the same weights, the intensity column changed",
         "",
@@ -199,8 +248,27 @@ def main() -> None:
             f"{r['fp_per_frame']:.2f} | {r['cars']} | {100 * r['recall_05']:.1f} | "
             f"{100 * r['recall_07']:.1f} | {percent(r['ap_07'])} |"
         )
+    if anatomy:
+        lines += [
+            "",
+            "## Real KITTI: what lies under the false positives (intensity as recorded)",
+            "",
+            f"Points of the frame in each false positive's footprint, from its floor up to 3 m: "
+            f"nearly empty = fewer than {EMPTY_POINTS}; low = they reach less than {LOW_M} m "
+            "above its floor (ground rising off the sensor's plane, kerbs, verges); tall = "
+            "the rest (walls, vegetation, poles, objects KITTI does not label as cars).",
+            "",
+            "| under it | FP | median range (m) | median score |",
+            "|---|---:|---:|---:|",
+            *(
+                f"| {kind} | {a['fp']} | {a['range_m']:.1f} | {a['score']:.2f} |"
+                for kind, a in anatomy.items()
+            ),
+        ]
     lines += ["", "## Targets (DESIGN.md §9)", "", *_verdicts(rows)]
-    write_results(args.out, {"rows": rows, "median_intensity": medians}, lines)
+    write_results(
+        args.out, {"rows": rows, "median_intensity": medians, "fp_anatomy": anatomy}, lines
+    )
 
 
 if __name__ == "__main__":

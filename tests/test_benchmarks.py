@@ -15,6 +15,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -221,3 +222,39 @@ def test_train_recipe_smoke(tmp_path: Path) -> None:
         capture_output=True, text=True, check=False, env=env, timeout=600,
     )  # fmt: skip
     assert again.returncode == 0 and again.stdout.count("done already") == 3  # nothing retrained
+
+
+def test_domain_sorts_false_positives_by_what_lies_under_them() -> None:
+    """domain.py's anatomy of the real-frame false positives: an empty footprint, one whose
+    points stay near its floor (ground, kerb) and one with a tall surface in it; a detection
+    matching a car is no false positive."""
+    import importlib.util
+
+    from fcooper.frames import Frame
+    from fcooper.lab.evaluate import EvalFrame
+    from fcooper.lab.samples import Sample
+
+    spec = importlib.util.spec_from_file_location("domain", ROOT / "benchmarks" / "domain.py")
+    assert spec is not None and spec.loader is not None
+    domain = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(domain)
+
+    def car(x: float) -> list[float]:
+        return [x, 0.0, -0.95, 4.0, 1.8, 1.5, 0.0]  # floor at -1.7 m
+
+    rng = np.random.default_rng(0)
+    patch = rng.uniform(-1.5, 1.5, (200, 2))
+    low = np.column_stack([patch[:, 0] + 10, patch[:, 1], np.full(200, -1.5), np.zeros(200)])
+    tall = np.column_stack([patch[:, 0] + 30, patch[:, 1], rng.uniform(-1.7, 0.5, 200),
+                            np.zeros(200)])  # fmt: skip
+    found = np.column_stack([patch[:, 0] + 40, patch[:, 1], np.full(200, -1.0), np.zeros(200)])
+    points = np.concatenate([low, tall, found]).astype(np.float32)
+    boxes = np.array([car(10), car(20), car(30), car(40), car(50)])
+    frame = Frame("car0", 0, 0.0, points, np.zeros(6))
+    gt = np.array([car(40)])
+    sample = Sample(frame, gt, np.zeros((0, 7)), (), "s", "recorded", "hdl64")
+    scores = np.array([0.9, 0.8, 0.7, 0.95, 0.3])  # the last is under MIN_SCORE
+    evaluated = EvalFrame("recorded", "hdl64", boxes, scores, {"gt": (gt, np.zeros((0, 7)))})
+    anatomy = domain._anatomy([sample], [evaluated])
+    assert {k: v["fp"] for k, v in anatomy.items()} == {"nearly empty": 1, "low": 1, "tall": 1}
+    assert anatomy["low"]["range_m"] == pytest.approx(10) and anatomy["tall"]["score"] == 0.7
