@@ -178,6 +178,7 @@ def _lite() -> DetectorConfig:
         name="lite",
         grid=VoxelGrid((-32.0, -32.0, -3.0), (32.0, 32.0, 1.0), (0.5, 0.5, 2.0)),
         max_points=8,
+        intensity=False,
         vfe=(16, 32, 32),
         middle=(),
         bev_middle=(64,),
