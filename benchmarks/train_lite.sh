@@ -11,9 +11,10 @@
 #      1..K neighbours, believed poses perturbed (0.2 m, 1 deg), 2400 steps;
 #   3. the same again from stage 2, 2400 steps;
 # then the SFF channel ranking goes into the manifest, and the manifest records this recipe
-# (`recipe`: the command; `commit`: the code's git commit, at the end of the run; the stages'
-# own commands, seeds and metrics nest under `init_weights`). Scenes are simulated from the fixed train / val seeds on first use into
-# $OUT/data. About 2.5 h on one core of the 2-core session box (THREADS=2 on an idle box).
+# (`recipe`: the command; `commit`: the code's git commit at the end of the run; the stages'
+# own commands, seeds and metrics nest under `init_weights`). Scenes are simulated from the
+# fixed train / val seeds on first use into $OUT/data. About 2.5 h on one core of the 2-core
+# session box (THREADS=2 on an idle box).
 #
 # RECIPE_SMOKE=1 runs every stage for 2 steps on one scene per scenario and sensor (the test
 # suite's check that the recipe runs end to end; its weights are worthless).
