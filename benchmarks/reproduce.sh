@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Regenerate every table and plot in benchmarks/results/ from the shipped weights.
 #
-#   bash benchmarks/reproduce.sh     # in the project's venv; about 20 min on 2 CPU cores from a
+#   bash benchmarks/reproduce.sh     # in the project's venv; about 40 min on 2 CPU cores from a
 #                                    # clean clone (test scenes simulated included)
 #
 # The accuracy and payload benchmarks run as two streams side by side, one torch thread each
