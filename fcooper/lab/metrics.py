@@ -37,12 +37,14 @@ class FrameMatch:
     tp:       (D,) bool, True where the detection matched a ground-truth box.
     ignored:  (D,) bool, True where it matched nothing but overlaps an ignored box.
     matched:  (D,) int, index of the matched ground-truth box or -1.
+    order:    (D,) int, the input index of each row (rows are sorted by descending score).
     """
 
     scores: Array
     tp: npt.NDArray[np.bool_]
     ignored: npt.NDArray[np.bool_]
     matched: npt.NDArray[np.int64]
+    order: npt.NDArray[np.int64]
 
 
 def match_frame(
@@ -91,7 +93,7 @@ def match_frame(
     if excluded is not None and d:
         outside = np.asarray(excluded, dtype=bool).reshape(-1)[order]
         ignored = ignored | (~tp & outside)
-    return FrameMatch(scores=scores, tp=tp, ignored=ignored, matched=matched)
+    return FrameMatch(scores=scores, tp=tp, ignored=ignored, matched=matched, order=order)
 
 
 def average_precision(scores: npt.ArrayLike, tp: npt.ArrayLike, num_gt: int) -> float:
