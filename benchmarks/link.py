@@ -48,6 +48,7 @@ SIZES = [10_000, 30_000, 100_000, 300_000, 1_000_000, 2_000_000]
 SENDERS = 4  # the concurrent case (and 1)
 REPEATS = 2  # runs per (preset, size, senders); the median is reported
 TC_PRESETS = ["dsrc-6", "dsrc-27"]
+BUDGET_VARIANT, BUDGET_VEHICLES = "VFF u8 + foreground", 50  # per dsrc-6 channel (§9)
 ANSWER_BYTES = 1_300  # the edge's answer on the downlink in the capacity table (late boxes)
 TARGET = 0.05  # |measured / model - 1| for payloads >= 100 kB
 QUICK = {"presets": ["dsrc-27", "nr-v2x"], "sizes": [10_000, 100_000], "senders": 2}
@@ -232,6 +233,28 @@ def _airtime_only(profile: str, nbytes: int) -> int:
     return math.floor(link.service_fraction / per)
 
 
+def _budget(payloads: dict[str, float], capacity: dict[str, dict[str, int]]) -> list[str]:
+    """The §9 capacity verdict (BUDGET_VARIANT, BUDGET_VEHICLES on dsrc-6); where it is
+    missed, the largest upload that would meet it."""
+    if BUDGET_VARIANT not in payloads:
+        return []
+    kb, n = payloads[BUDGET_VARIANT], capacity[BUDGET_VARIANT]["dsrc-6"]
+    line = f"Budget: {BUDGET_VARIANT} ({kb:.1f} kB) carries {n} vehicles on dsrc-6 against "
+    if n >= BUDGET_VEHICLES:
+        return ["", line + f"{BUDGET_VEHICLES}: met."]
+    link = get_profile("dsrc-6")
+    lo, hi = 0, round(kb * 1000)  # bytes that fit, bytes that do not
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        fits = vehicles_per_channel(link, mid, ANSWER_BYTES) >= BUDGET_VEHICLES
+        lo, hi = (mid, hi) if fits else (lo, mid)
+    return [
+        "",
+        line + f"{BUDGET_VEHICLES}: **missed**; {BUDGET_VEHICLES} vehicles need uploads of at "
+        f"most {lo / 1000:.1f} kB.",
+    ]
+
+
 def _error(row: dict[str, Any], key: str = "") -> float:
     return row[f"measured{key}_s"] / row[f"model{key}_s"] - 1.0
 
@@ -267,16 +290,22 @@ def _header(
         ok = "yes" if max(one, 0 if math.isnan(last) else last) <= TARGET else "no"
         shown = "-" if math.isnan(last) else f"{last:.1%}"  # the tc path: one sender only
         lines.append(f"| {path} | {profile} | {one:.1%} | {shown} | {ok} |")
+    fixed = "about 1 ms per direction"
+    small = [r for r in rows if r["path"] == "proxy" and r["profile"] == "nr-v2x"]
+    if small := [r for r in small if r["senders"] == 1]:
+        r = min(small, key=lambda r: r["bytes"])
+        over = (r["measured_s"] - r["model_s"]) / 2 * 1000
+        fixed = f"{over:.1f} ms per direction over the model at {r['bytes'] // 1000} kB here"
     lines += [
         "",
         "Where the target is missed, and why: `dsrc-6-lossy` draws its Gilbert-Elliott bursts "
         "(a 100 kB transfer is 69 frames, a handful of bursts; the model is the loss "
         "process's mean, so single runs spread by several per cent either way); `lte-v2x-20` "
         "has ±10 ms of uniform jitter on each direction, on 80-180 ms transfers; `nr-v2x` "
-        "moves 100 kB in 14 ms, where the userspace path's fixed cost shows (about 1 ms per "
-        "direction: the event loop's timers wake at the 1 ms resolution of epoll, plus the "
-        "loopback hops and the proxy's copies) and, at 2 MB, some 8000 contention rounds a "
-        "second of Python on two shared cores.",
+        f"moves 100 kB in 14 ms, where the userspace path's fixed cost shows ({fixed}: the "
+        "event loop's timers wake at the 1 ms resolution of epoll, plus the loopback hops and "
+        "the proxy's copies) and, at 2 MB, some 8000 contention rounds a second of Python on "
+        "two shared cores.",
         "",
         "| path | profile | bytes | senders | measured s | model s | error | last measured s "
         "| model makespan s | error |",
@@ -364,7 +393,8 @@ def main() -> None:
         f"from [payload.md](payload.md)) and receives a {ANSWER_BYTES} B answer; "
         "captures are synchronised, so every upload contends with the others (Bianchi, n "
         "contenders). `dsrc-6 airtime only` leaves contention out (a perfect scheduler on "
-        "the same channel). The budget (DESIGN.md §9): VFF u8 + foreground >= 50 on dsrc-6.",
+        f"the same channel). The budget (DESIGN.md §9): {BUDGET_VARIANT} >= {BUDGET_VEHICLES} "
+        "on dsrc-6.",
         "",
         "| variant | wire kB | " + " | ".join(cols) + " |",
         "|---|---:|" + "---:|" * len(cols),
@@ -373,6 +403,7 @@ def main() -> None:
         f"| {variant} | {kb:.1f} | " + " | ".join(str(capacity[variant][c]) for c in cols) + " |"
         for variant, kb in payloads
     ]
+    lines += _budget(dict(payloads), capacity)
     lines += ["", "Rows quoted from payload.md (variant | sensor | wire kB):", ""]
     lines += [f"- {variant} | vlp16 | {kb:.1f}" for variant, kb in payloads]
     write_results(

@@ -6,15 +6,16 @@
 #
 # Stages (rerun the same command after an interruption: a finished stage, whose weights file
 # exists, is skipped, and an unfinished one resumes from its last checkpoint):
-#   1. single vehicle, 6000 steps, from random weights;
+#   1. single vehicle, 6000 steps, from random weights (paper eq. 3);
 #   2. fused fine-tune from stage 1: each sample draws a mode (none, none, vff, sff, raw) and
-#      1..K neighbours, believed poses perturbed (0.2 m, 1 deg), 2400 steps;
-#   3. the same again from stage 2, 2400 steps;
+#      1..K neighbours, believed poses perturbed (0.2 m, 1 deg), 2400 steps, with online
+#      hard-negative mining (each sample's 128 highest-loss background anchors: the clutter
+#      it took for cars);
 # then the SFF channel ranking goes into the manifest, and the manifest records this recipe
-# (`recipe`: the command; `commit`: the code's git commit at the end of the run; the stages'
-# own commands, seeds and metrics nest under `init_weights`). Scenes are simulated from the
-# fixed train / val seeds on first use into $OUT/data. About 2.5 h on one core of the 2-core
-# session box (THREADS=2 on an idle box).
+# (`recipe`: the command; `commit`: the code's git commit at the end of the run; stage 1's
+# command, seeds and metrics nest under `init_weights`). Scenes are simulated from the fixed
+# train / val seeds on first use into $OUT/data. About 2 h on one core of the 2-core session
+# box (THREADS=2 on an idle box: about 1.5 h).
 #
 # RECIPE_SMOKE=1 runs every stage for 2 steps on one scene per scenario and sensor (the test
 # suite's check that the recipe runs end to end; its weights are worthless).
@@ -30,7 +31,8 @@ else
     SCENES=40 FRAMES=4 STEPS1=6000 STEPS2=2400 VAL=800
 fi
 COMMON=(--preset lite --scenes "$SCENES" --frames "$FRAMES" --data-root "$OUT/data" --threads "$THREADS" --seed 0)
-FUSED=(--lr 5e-4 --fusion none,none,vff,sff,raw --pose-noise-m 0.2 --pose-noise-deg 1)
+FUSED=(--lr 5e-4 --fusion none,none,vff,sff,raw --pose-noise-m 0.2 --pose-noise-deg 1
+    --hard-negatives 128)
 
 stage() {  # stage WEIGHTS ARGS...: train unless WEIGHTS is there already
     local weights=$1
@@ -42,10 +44,8 @@ stage() {  # stage WEIGHTS ARGS...: train unless WEIGHTS is there already
     fi
 }
 stage "$OUT/lite1/lite.pt" --steps "$STEPS1" --val-every "$VAL" --out "$OUT/lite1"
-stage "$OUT/lite2/lite.pt" "${FUSED[@]}" --steps "$STEPS2" --val-every "$VAL" \
-    --init-weights "$OUT/lite1/lite.pt" --out "$OUT/lite2"
 stage "$WEIGHTS_OUT" "${FUSED[@]}" --steps "$STEPS2" --val-every "$VAL" \
-    --init-weights "$OUT/lite2/lite.pt" --out "$OUT/lite3"
+    --init-weights "$OUT/lite1/lite.pt" --out "$OUT/lite2"
 "$PY" -m fcooper rank-channels --weights "$WEIGHTS_OUT" --data-root "$OUT/data" --scenes 1 \
     --frames "$FRAMES" --threads "$THREADS"
 RECIPE="bash benchmarks/train_lite.sh"

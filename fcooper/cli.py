@@ -256,6 +256,13 @@ def train(
             "noise, affine, zeros): against the simulator's reflectance shortcut."
         ),
     ] = 0.0,
+    hard_negatives: Annotated[
+        int,
+        typer.Option(
+            help="Online hard-negative mining: each sample's K highest-loss negative anchors "
+            "are averaged into the loss too (clutter taken for cars); 0 = paper eq. 3 alone."
+        ),
+    ] = 0,
     data_root: Annotated[
         Path | None, typer.Option(help="Cache of simulated scenes (default OUT/data).")
     ] = None,
@@ -291,6 +298,7 @@ def train(
         pose_noise_m=pose_noise_m,
         pose_noise_deg=pose_noise_deg,
         intensity_aug=intensity_aug,
+        hard_negatives=hard_negatives,
         data_root=data_root,
     )
     with _progress() as progress:

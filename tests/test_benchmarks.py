@@ -213,15 +213,14 @@ def test_train_recipe_smoke(tmp_path: Path) -> None:
     assert manifest["recipe"] == "RECIPE_SMOKE=1 bash benchmarks/train_lite.sh"
     assert manifest["commit"] != "unknown"  # the code that trained (git describe)
     assert len(manifest["channel_ranking"]) == 64
-    stage2 = manifest["init_weights"]
-    assert "lite2" in stage2["file"] and "--fusion" in stage2["command"]
-    assert "lite1" in stage2["init_weights"]["file"]  # stage 1's record nests inside stage 2's
-    assert "--init-weights" not in stage2["init_weights"]["command"]  # from scratch
+    assert "--fusion" in manifest["command"] and manifest["train"]["hard_negatives"] == 128
+    stage1 = manifest["init_weights"]  # stage 1's record nests inside the fused stage's
+    assert "lite1" in stage1["file"] and "--init-weights" not in stage1["command"]  # scratch
     again = subprocess.run(
         ["bash", str(ROOT / "benchmarks" / "train_lite.sh")],
         capture_output=True, text=True, check=False, env=env, timeout=600,
     )  # fmt: skip
-    assert again.returncode == 0 and again.stdout.count("done already") == 3  # nothing retrained
+    assert again.returncode == 0 and again.stdout.count("done already") == 2  # nothing retrained
 
 
 def test_domain_sorts_false_positives_by_what_lies_under_them() -> None:

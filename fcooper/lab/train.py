@@ -116,6 +116,9 @@ class TrainConfig:
     val_share: float = 0.1
     # Probability that each vehicle cloud of a sample has its intensity varied (fused_inputs).
     intensity_aug: float = 0.0
+    # Online hard-negative mining: each sample's this many highest-loss negative anchors are
+    # averaged into the loss as well (fcooper.model.loss; 0 = paper eq. 3 alone).
+    hard_negatives: int = 0
 
     def __post_init__(self) -> None:
         for name in ("frames", "steps", "batch_size", "checkpoint_every", "val_every"):
@@ -126,6 +129,8 @@ class TrainConfig:
             raise ConfigError(f"scenes must be >= {least}, got {self.scenes}")
         if not 0.0 <= self.intensity_aug <= 1.0:
             raise ConfigError(f"intensity_aug must be in [0, 1], got {self.intensity_aug}")
+        if self.hard_negatives < 0:
+            raise ConfigError(f"hard_negatives must be >= 0, got {self.hard_negatives}")
         if not 0.0 <= self.val_share < 1.0:
             raise ConfigError(f"val_share must be in [0, 1), got {self.val_share}")
         get_preset(self.preset)  # raises ConfigError for an unknown preset
@@ -153,10 +158,12 @@ def _targets(detector: Detector, gt: torch.Tensor, ignore: torch.Tensor) -> Any:
     cfg = detector.config
     targets = assign_targets(detector.anchors.cpu(), gt, cfg)
     if len(ignore):
-        near_ignored = bev_iou(detector.anchors.cpu().numpy(), ignore.numpy()).max(axis=1) > 0.3
+        overlap = torch.from_numpy(
+            bev_iou(detector.anchors.cpu().numpy(), ignore.numpy()).max(axis=1)
+        )
         labels = targets.labels.clone()
-        labels[torch.from_numpy(near_ignored) & (labels == 0)] = -1
-        targets = type(targets)(labels, targets.deltas)
+        labels[(overlap > 0.3) & (labels == 0)] = -1
+        targets = replace(targets, labels=labels, clear=targets.clear & (overlap == 0))
     return targets
 
 
@@ -171,6 +178,7 @@ class _Logger:
         "positives",
         "regression",
         "refine",
+        "hard",
         "lr",
         "seconds",
         "val_ap",
@@ -370,7 +378,7 @@ def _optimisation_step(run: _Run, batch: list[int], epoch: int) -> dict[str, flo
         maps.append(item.spatial)
         targets.append(_targets(detector, item.gt, item.ignore))
     scores, deltas, refine_maps = detector.rpn_maps(torch.stack(maps))
-    loss = detection_loss(scores, deltas, targets, detector.config)
+    loss = detection_loss(scores, deltas, targets, detector.config, config.hard_negatives)
     total, refine = loss.total, torch.zeros(())
     if detector.refiner is not None:
         refine = refinement_loss(
@@ -391,6 +399,7 @@ def _optimisation_step(run: _Run, batch: list[int], epoch: int) -> dict[str, flo
         "positives": loss.positives.item(),
         "regression": loss.regression.item(),
         "refine": refine.item(),
+        "hard": loss.hard.item(),
         "lr": float(run.sched.get_last_lr()[0]),
         "seconds": time.perf_counter() - run.start,
     }

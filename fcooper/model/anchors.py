@@ -52,10 +52,13 @@ class AnchorTargets:
 
     labels:  (K,) int64 — 1 positive, 0 negative, -1 ignored (IoU between the thresholds).
     deltas:  (K, 7) float32 box-coder targets, meaningful where labels == 1.
+    clear:   (K,) bool — the anchor overlaps no box at all (background, not a car's margin:
+             the pool hard negatives are mined from, fcooper.model.loss).
     """
 
     labels: torch.Tensor
     deltas: torch.Tensor
+    clear: torch.Tensor
 
 
 def assign_targets(
@@ -70,7 +73,7 @@ def assign_targets(
     labels = torch.zeros(k, dtype=torch.long)
     deltas = torch.zeros((k, 7), dtype=torch.float32)
     if len(gt_boxes) == 0:
-        return AnchorTargets(labels, deltas)
+        return AnchorTargets(labels, deltas, torch.ones(k, dtype=torch.bool))
     iou = torch.from_numpy(bev_iou(anchors.numpy(), gt_boxes.numpy())).float()  # (K, G)
     best_iou, best_gt = iou.max(dim=1)
     labels[(best_iou >= config.anchors.neg_iou)] = -1
@@ -81,4 +84,4 @@ def assign_targets(
     best_gt[per_gt_best[has_overlap]] = torch.arange(len(gt_boxes))[has_overlap]
     labels[positive] = 1
     deltas[positive] = encode_boxes(gt_boxes[best_gt[positive]], anchors[positive])
-    return AnchorTargets(labels, deltas)
+    return AnchorTargets(labels, deltas, best_iou == 0)

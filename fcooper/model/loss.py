@@ -6,6 +6,13 @@
 BCE is computed from logits (numerically stable); SmoothL1 runs over the 7 residuals of the
 positive anchors and is summed over them, as in VoxelNet, each residual weighted by the
 preset's ``box_weights`` (all 1 in eq. 3) with the knee at ``smooth_l1_beta``.
+
+Eq. 3 averages the negatives' BCE over every negative anchor (some 10^5 per sample), so the few
+hundred that lie on clutter a car could be mistaken for (walls, hedges, poles) weigh almost
+nothing against the empty road. ``hard_negatives = k > 0`` (a training option, off in eq. 3)
+adds online hard-negative mining: the mean BCE of each sample's k highest-loss *clear*
+negatives (anchors overlapping no box: a car's own margin is NMS's business, not clutter),
+weighted by alpha like the negatives' term.
 """
 
 from __future__ import annotations
@@ -24,12 +31,13 @@ __all__ = ["LossParts", "detection_loss"]
 
 @dataclass(frozen=True)
 class LossParts:
-    """The scalar loss and its three terms (for logging)."""
+    """The scalar loss and its terms (for logging; ``hard`` is 0 without hard negatives)."""
 
     total: torch.Tensor
     negatives: torch.Tensor
     positives: torch.Tensor
     regression: torch.Tensor
+    hard: torch.Tensor
 
 
 def detection_loss(
@@ -37,9 +45,11 @@ def detection_loss(
     deltas: torch.Tensor,
     targets: Sequence[AnchorTargets],
     config: DetectorConfig,
+    hard_negatives: int = 0,
 ) -> LossParts:
     """scores: (B, K) logits, deltas: (B, K, 7), one :class:`AnchorTargets` per sample; the
-    weights (alpha, beta, box_weights, smooth_l1_beta) are the preset's."""
+    weights (alpha, beta, box_weights, smooth_l1_beta) are the preset's; ``hard_negatives``:
+    per sample, how many of its highest-loss negatives are mined (0 = eq. 3 alone)."""
     labels = torch.stack([t.labels for t in targets]).to(scores.device)  # (B, K)
     goal = torch.stack([t.deltas for t in targets]).to(scores.device)  # (B, K, 7)
     pos, neg = labels == 1, labels == 0
@@ -53,5 +63,12 @@ def detection_loss(
         deltas[pos], goal[pos], reduction="none", beta=config.smooth_l1_beta
     )
     regression = (per_residual * weights).sum() / n_pos
-    total = config.alpha * negatives + config.beta * positives + regression
-    return LossParts(total, negatives.detach(), positives.detach(), regression.detach())
+    hard = scores.new_zeros(())
+    if hard_negatives > 0:
+        clear = neg & torch.stack([t.clear for t in targets]).to(scores.device)
+        k = min(hard_negatives, scores.shape[1])
+        hard = torch.where(clear, bce, torch.zeros_like(bce)).topk(k, dim=1).values.mean()
+    total = config.alpha * (negatives + hard) + config.beta * positives + regression
+    return LossParts(
+        total, negatives.detach(), positives.detach(), regression.detach(), hard.detach()
+    )

@@ -92,6 +92,7 @@ def test_train_resume_and_evaluate(tmp_path: Path) -> None:
         val_every=8,
         pose_noise_m=0.2,
         pose_noise_deg=1.0,
+        hard_negatives=16,
         data_root=config.out / "data",  # reuses the scenes simulated above
     )
     fused_result = train(fused)
@@ -100,6 +101,11 @@ def test_train_resume_and_evaluate(tmp_path: Path) -> None:
     assert start["fresh_tensors"] == []
     assert not (fused.out / "data").exists()
     assert fused_result.manifest["train"]["pose_noise_m"] == 0.2
+    assert fused_result.manifest["train"]["hard_negatives"] == 16
+    rows = [json.loads(line) for line in (fused.out / "log.jsonl").read_text().splitlines()]
+    assert all(r["hard"] > 0 for r in rows if "hard" in r) and any("hard" in r for r in rows)
+    with pytest.raises(ConfigError, match="hard_negatives"):
+        replace(config, hard_negatives=-1)
     with pytest.raises(ConfigError, match="pose noise"):
         replace(config, pose_noise_deg=-1.0)
     with pytest.raises(ConfigError, match="fusion modes"):

@@ -130,3 +130,23 @@ def test_box_weights_scale_the_regression_term() -> None:
     double = detection_loss(scores, deltas, targets, replace(cfg, box_weights=(2.0,) * 7))
     assert torch.isclose(double.regression, 2 * base.regression)
     assert torch.isclose(double.total - base.total, base.regression)
+
+
+def test_hard_negatives_are_mined_from_clear_background_only() -> None:
+    cfg = get_preset("tiny")
+    det = Detector(cfg)
+    gt = torch.tensor([[6.0, 2.0, -0.95, 3.9, 1.6, 1.56, 0.3]])
+    (t,) = targets = [assign_targets(det.anchors, gt, cfg)]
+    margin = (t.labels == 0) & ~t.clear  # negatives that still touch the car
+    assert margin.any() and t.clear.any() and not (t.clear & (t.labels != 0)).any()
+    deltas = torch.zeros((1, len(det.anchors), 7))
+    base = torch.full((1, len(det.anchors)), -6.0)  # every anchor sure it is background
+    eq3, mined = (detection_loss(base, deltas, targets, cfg, k) for k in (0, 4))
+    assert eq3.hard == 0 and torch.isclose(mined.total, eq3.total, atol=1e-2)  # nothing hard
+    near, far = base.clone(), base.clone()
+    near[0, torch.nonzero(margin)[:4, 0]] = 6.0  # confident boxes on the car's margin
+    far[0, torch.nonzero(t.clear)[:4, 0]] = 6.0  # and on the empty background
+    near_loss, far_loss = (detection_loss(s, deltas, targets, cfg, 4) for s in (near, far))
+    assert near_loss.hard < 0.01 < 5.0 < far_loss.hard  # the mean BCE of the 4 mined: ~6
+    assert torch.isclose(near_loss.negatives, far_loss.negatives)  # eq. 3 cannot tell them apart
+    assert far_loss.total - near_loss.total > 5.0
