@@ -174,6 +174,11 @@ def _anatomy(samples: list[Sample], frames: list[EvalFrame]) -> dict[str, dict[s
     }
 
 
+def _fixed(value: float, digits: int) -> str:
+    """``value`` to ``digits`` decimals; "-" for the median of no false positive at all."""
+    return "-" if math.isnan(value) else f"{value:.{digits}f}"
+
+
 def _verdicts(rows: list[dict[str, Any]]) -> list[str]:
     """The §9 targets against the as-simulated rows."""
     out = []
@@ -260,7 +265,7 @@ def main() -> None:
             "| under it | FP | median range (m) | median score |",
             "|---|---:|---:|---:|",
             *(
-                f"| {kind} | {a['fp']} | {a['range_m']:.1f} | {a['score']:.2f} |"
+                f"| {kind} | {a['fp']} | {_fixed(a['range_m'], 1)} | {_fixed(a['score'], 2)} |"
                 for kind, a in anatomy.items()
             ),
         ]

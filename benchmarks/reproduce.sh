@@ -1,12 +1,14 @@
 #!/usr/bin/env bash
 # Regenerate every table and plot in benchmarks/results/ from the shipped weights.
 #
-#   bash benchmarks/reproduce.sh     # in the project's venv; about 40 min on 2 CPU cores from a
+#   bash benchmarks/reproduce.sh     # in the project's venv; about 1 h on 2 CPU cores from a
 #                                    # clean clone (test scenes simulated included)
 #
 # The accuracy and payload benchmarks run as two streams side by side, one torch thread each
 # (two OpenMP threads per process on a 2-core box made steps 10-20x slower); the timing
-# benchmarks run last, alone, and set their own thread counts. Test scenes are simulated once
+# benchmarks run last, alone, and set their own thread counts: the detector and the edge, the
+# service over real sockets (end to end, load, slots), the link emulator (its capacity rows
+# read payload.md) and the simulator. Test scenes are simulated once
 # into the scene cache and shared: $FCOOPER_DATA if set, else runs/data here (the commands'
 # own default is ~/.cache/fcooper/data). Each step's log goes to runs/reproduce/<step>.log
 # (progress lines included); the script stops at the first failing step and names it.
@@ -54,3 +56,8 @@ wait $b || status=1
 # Timings last and alone: a busy second core would be measured too.
 step edge_speed "$PY" benchmarks/edge_speed.py
 step detector_speed "$PY" benchmarks/detector_speed.py
+step end_to_end "$PY" benchmarks/end_to_end.py
+step load "$PY" benchmarks/load.py
+step slots "$PY" benchmarks/slots.py
+step link "$PY" benchmarks/link.py
+step sim_speed "$PY" benchmarks/sim_speed.py

@@ -259,8 +259,9 @@ def train(
     hard_negatives: Annotated[
         int,
         typer.Option(
-            help="Online hard-negative mining: each sample's K highest-loss negative anchors "
-            "are averaged into the loss too (clutter taken for cars); 0 = paper eq. 3 alone."
+            help="Online hard-negative mining: each sample's K highest-loss background anchors "
+            "(overlapping no box: clutter taken for cars) are averaged into the loss too; 0 = "
+            "paper eq. 3 alone."
         ),
     ] = 0,
     data_root: Annotated[

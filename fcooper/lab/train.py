@@ -116,8 +116,8 @@ class TrainConfig:
     val_share: float = 0.1
     # Probability that each vehicle cloud of a sample has its intensity varied (fused_inputs).
     intensity_aug: float = 0.0
-    # Online hard-negative mining: each sample's this many highest-loss negative anchors are
-    # averaged into the loss as well (fcooper.model.loss; 0 = paper eq. 3 alone).
+    # Online hard-negative mining: each sample's this many highest-loss background anchors
+    # are averaged into the loss as well (fcooper.model.loss; 0 = paper eq. 3 alone).
     hard_negatives: int = 0
 
     def __post_init__(self) -> None:

@@ -7,10 +7,10 @@ BCE is computed from logits (numerically stable); SmoothL1 runs over the 7 resid
 positive anchors and is summed over them, as in VoxelNet, each residual weighted by the
 preset's ``box_weights`` (all 1 in eq. 3) with the knee at ``smooth_l1_beta``.
 
-Eq. 3 averages the negatives' BCE over every negative anchor (some 10^5 per sample), so the few
-hundred that lie on clutter a car could be mistaken for (walls, hedges, poles) weigh almost
-nothing against the empty road. ``hard_negatives = k > 0`` (a training option, off in eq. 3)
-adds online hard-negative mining: the mean BCE of each sample's k highest-loss *clear*
+Eq. 3 averages the negatives' BCE over every negative anchor (8192 per sample in ``lite``, 70400
+in ``paper``), nearly all on empty road, so the few dozen on clutter a car could be mistaken for
+(walls, hedges, poles) weigh almost nothing. ``hard_negatives = k > 0`` (a training option, off
+in eq. 3) adds online hard-negative mining: the mean BCE of each sample's k highest-loss *clear*
 negatives (anchors overlapping no box: a car's own margin is NMS's business, not clutter),
 weighted by alpha like the negatives' term.
 """
