@@ -291,9 +291,9 @@ def _header(
         shown = "-" if math.isnan(last) else f"{last:.1%}"  # the tc path: one sender only
         lines.append(f"| {path} | {profile} | {one:.1%} | {shown} | {ok} |")
     fixed = "about 1 ms per direction"
-    small = [r for r in rows if r["path"] == "proxy" and r["profile"] == "nr-v2x"]
-    if small := [r for r in small if r["senders"] == 1]:
-        r = min(small, key=lambda r: r["bytes"])
+    alone = [r for r in rows if (r["path"], r["profile"], r["senders"]) == ("proxy", "nr-v2x", 1)]
+    if alone:
+        r = min(alone, key=lambda r: r["bytes"])
         over = (r["measured_s"] - r["model_s"]) / 2 * 1000
         fixed = f"{over:.1f} ms per direction over the model at {r['bytes'] // 1000} kB here"
     lines += [
