@@ -147,15 +147,15 @@ def _anatomy(samples: list[Sample], frames: list[EvalFrame]) -> dict[str, dict[s
         gt, ignore = f.truths["gt"]
         keep = f.scores >= MIN_SCORE
         excluded = None if f.excluded is None else f.excluded[keep]
-        boxes = f.boxes[keep]
-        m = match_frame(boxes, f.scores[keep], gt, 0.5, IOU_FUNCTIONS["bev"], ignore, excluded)
+        boxes, scores = f.boxes[keep], f.scores[keep]
+        m = match_frame(boxes, scores, gt, 0.5, IOU_FUNCTIONS["bev"], ignore, excluded)
         false = m.order[~m.tp & ~m.ignored]  # match rows are score-sorted: back to boxes
         floors = boxes[false, 2] - boxes[false, 5] / 2
         columns = boxes[false].copy()  # each footprint from 0.3 m below its floor to 3 m above
         columns[:, 2], columns[:, 5] = floors + 1.35, 3.3
         inside = points_in_boxes(sample.receiver.points, columns)
         z = sample.receiver.points[:, 2]
-        picked = zip(boxes[false], f.scores[keep][false], floors, inside, strict=True)
+        picked = zip(boxes[false], scores[false], floors, inside, strict=True)
         for box, score, floor, mask in picked:
             if mask.sum() < EMPTY_POINTS:
                 kind = "nearly empty"
