@@ -10,7 +10,7 @@ neighbours' captures 0 / 50 / 100 / 200 ms earlier, as a late upload would arriv
 AP@0.7 (and AP@0.5 for the all-range summary) rotated BEV IoU, cooperative ground truth.
 Writes benchmarks/results/robustness.{md,json} and robustness.png (``--out DIR``: into DIR instead),
 with one progress line per step on stderr.
-Run: ``python benchmarks/robustness.py``.
+Run: ``python benchmarks/robustness.py`` (``--quick``: the ends of each sweep only, a smoke run).
 """
 
 from __future__ import annotations
@@ -63,6 +63,10 @@ WIDE_TOL = 0.25  # VFF boundary tolerance (m) tried against drift, beside the de
 WIDE_TOL_ROWS = ((0.0, 0.0), (0.1, 0.0), (0.0, 0.5), (0.1, 0.5))
 SKEW_HZ = 20.0
 SKEW_STEPS = (0, 1, 2, 4)  # x 50 ms
+# --quick (the test suite's smoke run): the ends of each sweep only
+QUICK_DRIFT = ((0.0, 0.0), (0.1, 0.5))
+QUICK_SENDER_OFFSET = ((0.1, 0.0),)
+QUICK_SKEW_STEPS = (0, 4)
 DATA = default_data_root()  # $FCOOPER_DATA, else ~/.cache/fcooper/data
 OUT = Path(__file__).parent / "results" / "robustness"
 # -------------------------------------------------------------------------------------------
@@ -127,16 +131,16 @@ def _offset_senders(samples: list[Sample], metres: float, degrees: float) -> lis
     return out
 
 
-def _skewed(spec: DataSpec, steps: int, grid: VoxelGrid, setting: str) -> list[Sample]:
-    """Receiver captures after the first max(SKEW_STEPS), each with its neighbours' captures
-    ``steps`` earlier (at SKEW_HZ)."""
+def _skewed(spec: DataSpec, steps: int, first: int, grid: VoxelGrid, setting: str) -> list[Sample]:
+    """Receiver captures from index ``first`` on, each with its neighbours' captures ``steps``
+    earlier (at SKEW_HZ)."""
     stage = f"{setting}: simulate test scenes"
     base = scene_set(
         "test", spec, grid, MIN_POINTS, GroundTruth.COOPERATIVE, progress=LOG.counter(stage)
     )
     out = []
     for source in base.sources:
-        for k in source.indices()[max(SKEW_STEPS) :]:
+        for k in source.indices()[first:]:
             now, before = source.frames_at(k), source.frames_at(k - steps)
             scene = source.scene
             for s in make_samples(
@@ -163,7 +167,11 @@ def main() -> None:
         frames=FRAMES,
         data=DATA,
         modes=",".join(MODES),
+        quick=False,
     )
+    drift = QUICK_DRIFT if args.quick else DRIFT
+    sender_offset = QUICK_SENDER_OFFSET if args.quick else SENDER_OFFSET
+    skew_steps = QUICK_SKEW_STEPS if args.quick else SKEW_STEPS
     modes = tuple(args.modes.split(","))
     if "vff" not in modes or not set(modes) <= set(MODES):
         raise ConfigError(f"--modes must include vff and be among {', '.join(MODES)}")
@@ -175,7 +183,7 @@ def main() -> None:
     wide_coop = CooperativeDetector(loaded.detector, FusionSettings(tol=WIDE_TOL))
     single: APs = ({}, {})
     exact: list[Sample] = []  # the drift-free samples
-    for metres, degrees in DRIFT:
+    for metres, degrees in drift:
         spec = DataSpec(
             args.data, args.scenes, args.frames, pose_noise_m=metres, pose_noise_deg=degrees
         )
@@ -188,16 +196,16 @@ def main() -> None:
         if (metres, degrees) in WIDE_TOL_ROWS:
             wide[key] = _ap(wide_coop, samples, "vff", f"{key}, wide tolerance")
         LOG(_summary(key, results[key]))
-    for metres, degrees in SENDER_OFFSET:
+    for metres, degrees in sender_offset:
         moved = _offset_senders(exact, metres, degrees)
         key = f"sender offset {metres:g} m {degrees:g} deg"
         results[key] = {m: _ap(coop, moved, m, key) for m in modes}
         LOG(_summary(key, results[key]))
-    skew_spec = DataSpec(args.data, args.scenes, args.frames + max(SKEW_STEPS), rate_hz=SKEW_HZ)
+    skew_spec = DataSpec(args.data, args.scenes, args.frames + max(skew_steps), rate_hz=SKEW_HZ)
     lenient = CooperativeDetector(loaded.detector, FusionSettings(max_skew=1.0))
-    for steps in SKEW_STEPS:
+    for steps in skew_steps:
         key = f"skew {1000 * steps / SKEW_HZ:g} ms"
-        samples = _skewed(skew_spec, steps, grid, key)
+        samples = _skewed(skew_spec, steps, max(skew_steps), grid, key)
         results[key] = {m: _ap(lenient, samples, m, key) for m in modes}
         LOG(_summary(key, results[key]))
 
@@ -286,8 +294,8 @@ def main() -> None:
     drift_keys = [k for k in results if k.startswith("drift") and k.endswith(" 0 deg")]
     skew_keys = [k for k in results if k.startswith("skew")]
     panels = (
-        (axes[0], drift_keys, [d[0] for d in DRIFT if d[1] == 0.0], "GPS drift sigma (m)"),
-        (axes[1], skew_keys, [1000 * s / SKEW_HZ for s in SKEW_STEPS], "capture skew (ms)"),
+        (axes[0], drift_keys, [d[0] for d in drift if d[1] == 0.0], "GPS drift sigma (m)"),
+        (axes[1], skew_keys, [1000 * s / SKEW_HZ for s in skew_steps], "capture skew (ms)"),
     )
     for ax, keys, xs, label in panels:
         for m in modes:

@@ -4,8 +4,10 @@
 #   bash benchmarks/train_lite.sh                  # -> runs/recipe/lite.pt (+ lite.json)
 #   WEIGHTS_OUT=fcooper/weights/lite.pt bash benchmarks/train_lite.sh   # what ships
 #
-# Stages (rerun the same command after an interruption: a finished stage, whose weights file
-# exists, is skipped, and an unfinished one resumes from its last checkpoint):
+# Everything is trained into $OUT (default runs/recipe); WEIGHTS_OUT, if given, receives a copy
+# of the result and its manifest at the end. Stages (rerun the same command after an
+# interruption: a finished stage, whose weights file in $OUT exists, is skipped, and an
+# unfinished one resumes from its last checkpoint; a finished recipe reruns in seconds):
 #   1. single vehicle, 6000 steps, from random weights (paper eq. 3);
 #   2. fused fine-tune from stage 1: each sample draws a mode (none, none, vff, sff, raw) and
 #      1..K neighbours, believed poses perturbed (0.2 m, 1 deg), 2400 steps, with online
@@ -43,20 +45,28 @@ stage() {  # stage WEIGHTS ARGS...: train unless WEIGHTS is there already
         "$PY" -m fcooper train "${COMMON[@]}" --resume "$@" --weights-out "$weights"
     fi
 }
+TRAINED=$OUT/lite.pt  # the recipe's own output; WEIGHTS_OUT, if elsewhere, gets a copy
 stage "$OUT/lite1/lite.pt" --steps "$STEPS1" --val-every "$VAL" --out "$OUT/lite1"
-stage "$WEIGHTS_OUT" "${FUSED[@]}" --steps "$STEPS2" --val-every "$VAL" \
+stage "$TRAINED" "${FUSED[@]}" --steps "$STEPS2" --val-every "$VAL" \
     --init-weights "$OUT/lite1/lite.pt" --out "$OUT/lite2"
-"$PY" -m fcooper rank-channels --weights "$WEIGHTS_OUT" --data-root "$OUT/data" --scenes 1 \
-    --frames "$FRAMES" --threads "$THREADS"
-RECIPE="bash benchmarks/train_lite.sh"
-[ "${RECIPE_SMOKE:-0}" = 1 ] && RECIPE="RECIPE_SMOKE=1 $RECIPE"
-COMMIT=$(git describe --always --dirty 2>/dev/null || echo unknown)  # the code that trained
-"$PY" - "$WEIGHTS_OUT" "$RECIPE" "$COMMIT" <<'EOF'
-import sys
-from pathlib import Path
-
-from fcooper.model.weights import update_manifest
-
-update_manifest(Path(sys.argv[1]), {"recipe": sys.argv[2], "commit": sys.argv[3]})
-EOF
+if grep -q '"recipe"' "$OUT/lite.json" 2>/dev/null; then  # ranked and recorded by an earlier run
+    echo "done already: $OUT/lite.json"
+else
+    "$PY" -m fcooper rank-channels --weights "$TRAINED" --data-root "$OUT/data" --scenes 1 \
+        --frames "$FRAMES" --threads "$THREADS"
+    RECIPE="bash benchmarks/train_lite.sh"
+    [ "${RECIPE_SMOKE:-0}" = 1 ] && RECIPE="RECIPE_SMOKE=1 $RECIPE"
+    COMMIT=$(git describe --always --dirty 2>/dev/null || echo unknown)  # the code that trained
+    "$PY" -c 'import sys, pathlib, fcooper.model.weights as w
+w.update_manifest(pathlib.Path(sys.argv[1]), {"recipe": sys.argv[2], "commit": sys.argv[3]})' \
+        "$TRAINED" "$RECIPE" "$COMMIT"
+fi
+if [ "$(realpath -m "$WEIGHTS_OUT")" != "$(realpath -m "$TRAINED")" ]; then
+    "$PY" -c 'import sys, shutil, pathlib, fcooper.model.weights as w
+src, dst = pathlib.Path(sys.argv[1]), pathlib.Path(sys.argv[2])
+dst.parent.mkdir(parents=True, exist_ok=True)
+shutil.copyfile(src, dst)
+shutil.copyfile(w.manifest_path(src), w.manifest_path(dst))
+w.update_manifest(dst, {"file": dst.name})' "$TRAINED" "$WEIGHTS_OUT"
+fi
 echo "trained: $WEIGHTS_OUT"

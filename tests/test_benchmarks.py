@@ -3,6 +3,9 @@
 The full-size runs (``bash benchmarks/reproduce.sh``) write benchmarks/results/ and take minutes
 to tens of minutes; these check that each script still runs end to end on the shipped weights and
 writes well-formed results. They say nothing about speed (timings are never asserted).
+
+Each run is a process on one thread, so the ``runs`` fixture starts them all at once, two at a
+time (the suite's box has two cores), and each test checks what its run wrote.
 """
 
 from __future__ import annotations
@@ -12,6 +15,8 @@ import math
 import os
 import subprocess
 import sys
+from collections.abc import Iterator
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -20,12 +25,6 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ("--scenes", "1", "--frames", "1")
-
-
-@pytest.fixture(scope="module")
-def data(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """Test scenes simulated once and shared by the accuracy benchmarks."""
-    return tmp_path_factory.mktemp("data")
 
 
 def _script(name: str, *args: str, cwd: Path = ROOT) -> subprocess.CompletedProcess[str]:
@@ -41,9 +40,8 @@ def _script(name: str, *args: str, cwd: Path = ROOT) -> subprocess.CompletedProc
     )
 
 
-def _bench(name: str, out: Path, *args: str) -> dict[str, Any]:
-    """Run a benchmark with ``--out out`` (a directory) and check what it wrote there."""
-    result = _script(name, "--out", str(out), *args)
+def _checked(name: str, out: Path, result: subprocess.CompletedProcess[str]) -> dict[str, Any]:
+    """What a benchmark run with ``--out out`` (a directory) wrote there, checked."""
     assert result.returncode == 0, result.stderr[-3000:]
     assert result.stdout.startswith("# ")  # stdout: the markdown only; progress is on stderr
     md = (out / f"{name}.md").read_text()
@@ -51,6 +49,104 @@ def _bench(name: str, out: Path, *args: str) -> dict[str, Any]:
     payload: dict[str, Any] = json.loads((out / f"{name}.json").read_text())
     assert payload["machine"]["cpu"]
     return payload
+
+
+def _recipe(out: Path) -> tuple[subprocess.CompletedProcess[str], ...]:
+    """``RECIPE_SMOKE=1 bash benchmarks/train_lite.sh`` into ``out``, twice (the rerun must
+    redo nothing), copying the result to ``out/ship/model.pt``."""
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(ROOT), "RECIPE_SMOKE": "1",
+           "OUT": str(out), "PYTHON": sys.executable,
+           "WEIGHTS_OUT": str(out / "ship" / "model.pt")}  # fmt: skip
+    command = ["bash", str(ROOT / "benchmarks" / "train_lite.sh")]
+    return tuple(
+        subprocess.run(command, capture_output=True, text=True, check=False, env=env, timeout=600)
+        for _ in range(2)
+    )
+
+
+#: The runs each test checks (the ``runs`` fixture starts only those of the selected tests).
+RUNS_OF = {
+    "test_table1": ("table1",),
+    "test_robustness": ("robustness",),
+    "test_channels": ("channels",),
+    "test_payload": ("payload",),
+    "test_timing_benchmarks": ("edge_speed", "detector_speed", "sim_speed"),
+    "test_link": ("link",),
+    "test_domain": ("domain",),
+    "test_realism": ("realism",),
+    "test_train_recipe_smoke": ("recipe",),
+}
+
+
+class Runs:
+    """The smoke runs of ``wanted``, started together on two workers; :meth:`get` waits for
+    one. Benchmarks on the TINY test scenes share them: table1, if wanted, simulates them
+    before the others that read them start."""
+
+    def __init__(self, root: Path, wanted: set[str]) -> None:
+        data = root / "data"
+        tiny = (*TINY, "--data", str(data))
+        absent = str(root / "no-real-frames")
+        self.root = root
+        self._pool = ThreadPoolExecutor(max_workers=2)
+        self._futures: dict[str, Future[Any]] = {}
+        jobs: dict[str, tuple[str, ...]] = {
+            "table1": tiny,
+            # scenes of its own (its drift-free ones are table1's: two runs, one cache)
+            "robustness": (*TINY, "--data", str(root / "own"), "--modes", "vff", "--quick"),
+            "recipe": (),
+            "channels": tiny,
+            "payload": (*tiny, "--real", absent),
+            "domain": (*tiny, "--real", absent),
+            "realism": (*tiny, "--real", absent),
+            "edge_speed": ("--repeats", "2"),
+            "detector_speed": ("--presets", "lite", "--repeats", "2"),
+            "sim_speed": ("--frames", "2", "--vehicles", "2"),
+            "link": ("--quick",),
+        }
+        for name, args in jobs.items():  # in this order: table1 holds a worker from the start
+            if name not in wanted:
+                continue
+            scenes = self._futures.get("table1") if args[: len(tiny)] == tiny else None
+            if name == "recipe":
+                self._futures[name] = self._pool.submit(_recipe, root / "recipe")
+            else:
+                self._futures[name] = self._pool.submit(self._run, name, args, scenes)
+
+    def _run(
+        self, name: str, args: tuple[str, ...], scenes: Future[Any] | None
+    ) -> tuple[Path, subprocess.CompletedProcess[str]]:
+        if scenes is not None:
+            scenes.result()  # table1 (running since the start) has simulated the shared scenes
+        out = self.root / name  # --out is a directory, made when missing
+        return out, _script(name, "--out", str(out), *args)
+
+    def get(self, name: str) -> Any:
+        return self._futures[name].result()
+
+    def bench(self, name: str) -> tuple[Path, dict[str, Any]]:
+        """A benchmark's results directory and its checked JSON."""
+        out, result = self.get(name)
+        return out, _checked(name, out, result)
+
+    def close(self) -> None:
+        self._pool.shutdown(wait=True, cancel_futures=True)
+
+
+@pytest.fixture(scope="module")
+def runs(
+    request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
+) -> Iterator[Runs]:
+    here = Path(__file__).resolve()
+    wanted = {
+        run
+        for item in request.session.items
+        if Path(str(item.path)).resolve() == here
+        for run in RUNS_OF.get(getattr(item, "originalname", item.name), ())
+    }
+    started = Runs(tmp_path_factory.mktemp("runs"), wanted)
+    yield started
+    started.close()
 
 
 def test_bad_input_gets_one_line(tmp_path: Path) -> None:
@@ -90,6 +186,9 @@ def test_benchmark_options_out_is_a_directory(
     assert args.out == default and args.scenes == 2
     monkeypatch.setattr(sys, "argv", ["table1.py", "--out", str(tmp_path / "t1")])
     assert benchmark_options(None, default, scenes=4).out == tmp_path / "t1" / "table1"
+    for argv, quick in ((["robustness.py"], False), (["robustness.py", "--quick"], True)):
+        monkeypatch.setattr(sys, "argv", argv)  # a bool knob is a switch, off unless given
+        assert benchmark_options(None, default, quick=False).quick is quick
 
 
 def test_step_log_lines(capsys: pytest.CaptureFixture[str]) -> None:
@@ -112,9 +211,8 @@ def _is_ap(value: float) -> bool:
 
 
 @pytest.mark.slow
-def test_table1(tmp_path: Path, data: Path) -> None:
-    results = tmp_path / "t1"  # --out is a directory, made when missing
-    out = _bench("table1", results, *TINY, "--data", str(data))
+def test_table1(runs: Runs) -> None:
+    results, out = runs.bench("table1")
     modes = {key.split("/")[0] for key in out["ap"]}
     assert modes == {"none", "vff", "sff", "raw", "late"}
     assert all(_is_ap(ap) for ap in out["ap"].values())
@@ -123,8 +221,8 @@ def test_table1(tmp_path: Path, data: Path) -> None:
 
 
 @pytest.mark.slow
-def test_robustness(tmp_path: Path, data: Path) -> None:
-    out = _bench("robustness", tmp_path, *TINY, "--data", str(data), "--modes", "vff")
+def test_robustness(runs: Runs) -> None:
+    results, out = runs.bench("robustness")
     for setting in ("drift 0.1 m 0.5 deg", "sender offset 0.1 m 0 deg", "skew 200 ms"):
         assert setting in out["ap"]
     assert out["ap"].keys() == out["ap50"].keys()
@@ -133,24 +231,23 @@ def test_robustness(tmp_path: Path, data: Path) -> None:
             ap70 = out["ap"][setting][mode]
             assert all(_is_ap(v) for v in ap50.values())
             assert all(ap50[k] >= ap70[k] for k in ap70 if not math.isnan(ap70[k])), setting
-    assert (tmp_path / "robustness.png").stat().st_size > 0
+    assert (results / "robustness.png").stat().st_size > 0
 
 
 @pytest.mark.slow
-def test_channels(tmp_path: Path, data: Path) -> None:
-    out = _bench("channels", tmp_path, *TINY, "--data", str(data))
+def test_channels(runs: Runs) -> None:
+    _, out = runs.bench("channels")
     assert "single vehicle" in out["ap"] and any(k.startswith("top-") for k in out["ap"])
 
 
 @pytest.mark.slow
-def test_payload(tmp_path: Path, data: Path) -> None:
-    absent = tmp_path / "no-real-frames"
-    out = _bench("payload", tmp_path, *TINY, "--data", str(data), "--real", str(absent))
-    assert (tmp_path / "payload.png").stat().st_size > 0
+def test_payload(runs: Runs) -> None:
+    results, out = runs.bench("payload")
+    assert (results / "payload.png").stat().st_size > 0
     sizes = out["frame_sizes"]["simulated hdl64"]
     assert 0 < sizes["VFF u8 + foreground"]["kept"] <= 1
     assert 0 < sizes["VFF u8 + foreground"]["wire_bytes"] <= sizes["VFF u8"]["wire_bytes"]
-    assert "absent here" in (tmp_path / "payload.md").read_text()
+    assert "absent here" in (results / "payload.md").read_text()
     rows = {(r["variant"], r["lidar"]): r for r in out["rows"]}
     raw, vff = rows[("raw points", "vlp16")], rows[("VFF f32", "vlp16")]
     assert 0 < vff["wire_bytes"] < raw["wire_bytes"]  # features are smaller than the points
@@ -158,69 +255,66 @@ def test_payload(tmp_path: Path, data: Path) -> None:
 
 
 @pytest.mark.slow
-def test_timing_benchmarks(tmp_path: Path) -> None:
-    edge = _bench("edge_speed", tmp_path, "--repeats", "2")
+def test_timing_benchmarks(runs: Runs) -> None:
+    _, edge = runs.bench("edge_speed")
     assert all(row["total_ms"] > 0 for row in edge["rows"])  # decode + fuse_and_detect
-    det = _bench("detector_speed", tmp_path, "--presets", "lite", "--repeats", "2")
+    _, det = runs.bench("detector_speed")
     assert {row["preset"] for row in det["rows"]} == {"lite"}
-    sim = _bench("sim_speed", tmp_path, "--frames", "2", "--vehicles", "2")
+    _, sim = runs.bench("sim_speed")
     assert len(sim["rows"]) == 6
 
 
 @pytest.mark.slow
-def test_link(tmp_path: Path) -> None:
-    out = _bench("link", tmp_path, "--quick")
+def test_link(runs: Runs) -> None:
+    _, out = runs.bench("link")
     assert {r["path"] for r in out["rows"]} >= {"proxy"}
     assert all(r["measured_s"] > 0 and r["model_s"] > 0 for r in out["rows"])
     assert out["capacity"]["VFF u8"]["dsrc-6"] >= 1
 
 
 @pytest.mark.slow
-def test_domain(tmp_path: Path, data: Path) -> None:
-    absent = tmp_path / "no-real-frames"
-    out = _bench("domain", tmp_path, *TINY, "--data", str(data), "--real", str(absent))
+def test_domain(runs: Runs) -> None:
+    results, out = runs.bench("domain")
     rows = {(r["variant"], r["lidar"]): r for r in out["rows"] if r["data"] == "simulated"}
     assert {v for v, _ in rows} == {"as simulated", "constant 0.5", "constant 0.29", "random",
                                     "x 0.2", "x 5"}  # fmt: skip
     for r in rows.values():
         assert r["fp_per_frame"] >= 0 and 0 <= r["recall_07"] <= r["recall_05"] <= 1
-    md = (tmp_path / "domain.md").read_text()
+    md = (results / "domain.md").read_text()
     assert "no frames at" in md and "## Targets" in md  # says the real rows are missing
 
 
 @pytest.mark.slow
-def test_realism(tmp_path: Path, data: Path) -> None:
-    absent = tmp_path / "no-real-frames"
-    out = _bench("realism", tmp_path, *TINY, "--data", str(data), "--real", str(absent))
+def test_realism(runs: Runs) -> None:
+    results, out = runs.bench("realism")
     rows = [r for r in out["rows"] if r["data"] == "simulated"]
     assert len(rows) == 7 and all(r["frames"] > 0 for r in rows)  # 6 pairs + all HDL-64E
     for r in rows:
         assert r["points"] > 0 and 0 < r["band_share"] < 1 and r["clutter_cells"] >= 0
-    assert "no frames at" in (tmp_path / "realism.md").read_text()
+    assert "no frames at" in (results / "realism.md").read_text()
 
 
 @pytest.mark.slow
-def test_train_recipe_smoke(tmp_path: Path) -> None:
-    """The whole from-scratch recipe runs end to end, and its manifest says how it was made."""
-    env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(ROOT), "RECIPE_SMOKE": "1",
-           "OUT": str(tmp_path), "PYTHON": sys.executable}  # fmt: skip
-    result = subprocess.run(
-        ["bash", str(ROOT / "benchmarks" / "train_lite.sh")],
-        capture_output=True, text=True, check=False, env=env, timeout=600,
-    )  # fmt: skip
-    assert result.returncode == 0, result.stderr[-3000:]
-    manifest = json.loads((tmp_path / "lite.json").read_text())
+def test_train_recipe_smoke(runs: Runs) -> None:
+    """The whole from-scratch recipe runs end to end, its manifest says how it was made,
+    WEIGHTS_OUT gets a copy, and a rerun redoes nothing."""
+    from fcooper.model.weights import file_sha256
+
+    first, again = runs.get("recipe")
+    assert first.returncode == 0, first.stderr[-3000:]
+    out = runs.root / "recipe"
+    manifest = json.loads((out / "lite.json").read_text())
     assert manifest["recipe"] == "RECIPE_SMOKE=1 bash benchmarks/train_lite.sh"
     assert manifest["commit"] != "unknown"  # the code that trained (git describe)
     assert len(manifest["channel_ranking"]) == 64
     assert "--fusion" in manifest["command"] and manifest["train"]["hard_negatives"] == 128
     stage1 = manifest["init_weights"]  # stage 1's record nests inside the fused stage's
     assert "lite1" in stage1["file"] and "--init-weights" not in stage1["command"]  # scratch
-    again = subprocess.run(
-        ["bash", str(ROOT / "benchmarks" / "train_lite.sh")],
-        capture_output=True, text=True, check=False, env=env, timeout=600,
-    )  # fmt: skip
-    assert again.returncode == 0 and again.stdout.count("done already") == 2  # nothing retrained
+    shipped = out / "ship" / "model.pt"
+    copy = json.loads(shipped.with_suffix(".json").read_text())
+    assert copy == {**manifest, "file": "model.pt"}
+    assert copy["sha256"] == file_sha256(shipped)
+    assert again.returncode == 0 and again.stdout.count("done already") == 3  # nothing redone
 
 
 def test_domain_sorts_false_positives_by_what_lies_under_them() -> None:

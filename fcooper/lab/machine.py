@@ -80,7 +80,8 @@ def write_results(out: Path, payload: dict[str, Any], markdown: list[str]) -> li
 
 def benchmark_options(doc: str | None, out: Path, **knobs: int | float | str | Path) -> Any:
     """Parse a benchmark script's command line: ``--out`` (the results *directory*) and one
-    ``--<knob>`` per keyword, typed and defaulted by its value.
+    ``--<knob>`` per keyword, typed and defaulted by its value (a ``bool`` knob is a switch,
+    ``False`` unless given).
 
     ``out`` is the script's results path without suffix, e.g. ``benchmarks/results/table1``
     (found from the script's ``__file__``, not the current directory): its parent is the
@@ -101,6 +102,9 @@ def benchmark_options(doc: str | None, out: Path, **knobs: int | float | str | P
         "missing (default: %(default)s)",
     )
     for key, default in knobs.items():
+        if isinstance(default, bool):  # a switch, off unless given
+            parser.add_argument(f"--{key.replace('_', '-')}", action="store_true")
+            continue
         parser.add_argument(
             f"--{key.replace('_', '-')}",
             type=type(default),

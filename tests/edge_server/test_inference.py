@@ -144,18 +144,18 @@ async def test_a_backlog_longer_than_max_queue_wait_answers_503_before_reading(
     real = edge_server.pipeline.fuse_and_detect
 
     def slow(*args: Any, **kwargs: Any) -> Any:
-        time.sleep(0.3)
+        time.sleep(1.0)  # the sleep dominates: a fusion costs 1.0-1.5 s on a busy box too
         return real(*args, **kwargs)
 
     monkeypatch.setattr(edge_server.pipeline, "fuse_and_detect", slow)
-    async with edge(queue_size=32, max_queue_wait=0.6) as client:
+    async with edge(queue_size=32, max_queue_wait=1.5) as client:
         first = await client.post("/v1/frames", **fleet.upload("car0", 0, 0.0))
-        assert first.status_code == 200  # now one fusion is known to cost ~0.3 s
+        assert first.status_code == 200  # now one fusion is known to cost ~1 s
         uploads = [fleet.upload("car0", 1, 1.0)]
         uploads += [fleet.upload(vid, 0, 1.0) for vid in ("car1", "car2", "car3")]
         results = await asyncio.gather(*(client.post("/v1/frames", **u) for u in uploads))
         refused = [r for r in results if r.status_code == 503]
-        # 0 and 1 fusions ahead: 0 and 0.3-0.6 s of waiting; 2 and 3 ahead: over 0.6 s
+        # 0 and 1 fusions ahead: 0 and 1.0-1.5 s of waiting; 2 and 3 ahead: over 1.5 s
         assert sorted(r.status_code for r in results) == [200, 200, 503, 503]
         for response in refused:
             assert response.json()["error"] == "saturated"
