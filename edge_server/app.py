@@ -28,6 +28,7 @@ from edge_server.ratelimit import RateLimiter
 from edge_server.routers import dashboard, frames, health, info, metrics, vehicles
 from edge_server.settings import EdgeSettings, get_settings
 from edge_server.store import MemoryStore
+from fcooper.heap import retain_freed_memory
 
 __all__ = ["create_app"]
 
@@ -81,6 +82,7 @@ def create_app(settings: EdgeSettings | None = None, *, model: EdgeModel | None 
 
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        retain_freed_memory()  # no page faults on every fusion's dense maps (fcooper.heap)
         if config.torch_threads:
             import torch
 

@@ -25,6 +25,7 @@ from rich.table import Table
 from rich.text import Text
 
 from fcooper.errors import ConfigError, FCooperError
+from fcooper.heap import retain_freed_memory
 
 __all__ = ["app", "main", "option_message"]
 
@@ -600,6 +601,7 @@ def option_message(message: str, argv: Sequence[str]) -> str:
 
 def main() -> None:
     """Console entry: run the app, turning our errors into one line and exit code 1."""
+    retain_freed_memory()  # the detector's maps stay paged in between passes (fcooper.heap)
     try:
         app()
     # OSError: unreadable input, read-only output, full disk — named in one line, no traceback.

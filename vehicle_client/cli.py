@@ -23,6 +23,7 @@ from rich.live import Live
 from rich.text import Text
 
 from fcooper.errors import FCooperError
+from fcooper.heap import retain_freed_memory
 
 __all__ = ["EXIT_CODES", "app", "main"]
 
@@ -304,6 +305,7 @@ def _flag_message(exc: FCooperError) -> str:
 
 def main() -> None:
     """Console entry: run the app; our errors become one line and an exit code (module doc)."""
+    retain_freed_memory()  # the detector's maps stay paged in between captures (fcooper.heap)
     try:
         app()  # click's standalone mode: usage errors exit 2, typer.Exit its code
     except _UsageError as exc:

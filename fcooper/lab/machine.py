@@ -16,6 +16,7 @@ from typing import Any
 import torch
 
 from fcooper.errors import FCooperError
+from fcooper.heap import retain_freed_memory
 
 __all__ = [
     "StepLog",
@@ -150,7 +151,9 @@ class StepLog:
 
 def run_benchmark(main: Callable[[], None]) -> None:
     """Run a benchmark script's ``main``; a bad input (weights file, preset, data directory)
-    exits with status 1 and one line naming it instead of a traceback."""
+    exits with status 1 and one line naming it instead of a traceback. The heap keeps freed
+    tensor memory, as in the edge and the vehicle client (:mod:`fcooper.heap`)."""
+    retain_freed_memory()
     try:
         main()
     except (FCooperError, OSError) as exc:
