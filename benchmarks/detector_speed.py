@@ -17,6 +17,7 @@ import torch
 
 from fcooper.lab.machine import (
     benchmark_options,
+    host_line,
     machine_info,
     median_ms,
     run_benchmark,
@@ -74,7 +75,7 @@ def main() -> None:
     lines = [
         "# Detector stage timings (median ms, inference, batch 1)",
         "",
-        f"Machine: {info['cpu']}, {info['cores']} cores, torch {info['torch']}. Frame: "
+        f"{host_line(info)}. Frame: "
         f"simulated HDL-64E, {rows[0]['points']:,} points. Budgets (DESIGN.md §9): vehicle "
         "<= 60 ms, edge RPN part of <= 50 ms.",
         "",

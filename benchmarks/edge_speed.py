@@ -21,7 +21,13 @@ import torch
 from fcooper.codec import WireFrame, decode, encode
 from fcooper.edge import FusionSettings, fuse_and_detect
 from fcooper.frames import Frame
-from fcooper.lab.machine import benchmark_options, machine_info, run_benchmark, write_results
+from fcooper.lab.machine import (
+    benchmark_options,
+    host_line,
+    machine_info,
+    run_benchmark,
+    write_results,
+)
 from fcooper.model.weights import SHIPPED_WEIGHTS, LoadedWeights, load_detector
 from fcooper.sim import SimConfig, simulate_frames
 from fcooper.vehicle import extract
@@ -105,7 +111,7 @@ def main() -> None:
     lines = [
         "# Edge: one receiver and two neighbours, decode to boxes (median ms, lite preset)",
         "",
-        f"Machine: {info['cpu']}, {info['cores']} cores, torch {info['torch']}. Weights "
+        f"{host_line(info)}. Weights "
         f"`{loaded.model_id}`. Scene: multi-lane test seed 20000, three vehicles; the receiver "
         "and both neighbours decoded per request. `nms` = decoding, NMS and box voting; "
         "`refine` = all passes of the box refiner. Budget (DESIGN.md §9): decode + fuse + RPN "

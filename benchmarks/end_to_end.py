@@ -24,7 +24,13 @@ from load import edge_server, make_keys, server_info
 
 from fcooper.errors import FCooperError
 from fcooper.lab.demo import CLIENT, program
-from fcooper.lab.machine import benchmark_options, machine_info, run_benchmark, write_results
+from fcooper.lab.machine import (
+    benchmark_options,
+    host_line,
+    machine_info,
+    run_benchmark,
+    write_results,
+)
 from fcooper.model.weights import SHIPPED_WEIGHTS
 from fcooper.sim import SimConfig, simulate
 
@@ -108,7 +114,7 @@ def main() -> None:
     lines = [
         "# End to end: three cars, capture to fused boxes, per link (ms)",
         "",
-        f"Machine: {machine['cpu']}, {machine['cores']} cores, torch {machine['torch']}; edge, "
+        f"{host_line(machine)}; edge, "
         f"fleet and link emulation all on this machine (the fleet's extraction and the edge's "
         f"fusion share its cores). Edge `{info['model']['id']}`, slot wait "
         f"{args.slot_wait_ms} ms; fleet: `vehicle-client`, {MODE.upper()} {DTYPE}, multi-lane "

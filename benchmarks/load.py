@@ -60,6 +60,7 @@ from fcooper.lab.demo import EDGE, program
 from fcooper.lab.machine import (
     StepLog,
     benchmark_options,
+    host_line,
     machine_info,
     run_benchmark,
     write_results,
@@ -598,7 +599,7 @@ def markdown(payload: dict[str, Any]) -> list[str]:
     lines = [
         "# Edge service under load: N vehicles at 1 Hz over HTTP on loopback",
         "",
-        f"Machine: {info['cpu']}, {info['cores']} cores, torch {info['torch']}; the load "
+        f"{host_line(info)}; the load "
         "generator ran on the same machine in a separate process (its CPU share is a column). "
         f"Edge: `{payload['server']['model']}`, VFF {cfg['dtype']} zstd, slot wait "
         f"{cfg['slot_wait_ms']} ms, inference {pool}; server settings "

@@ -64,6 +64,7 @@ from fcooper.lab.inspection import DEFAULT_MIN_POINTS
 from fcooper.lab.machine import (
     StepLog,
     benchmark_options,
+    host_line,
     machine_info,
     run_benchmark,
     write_results,
@@ -327,7 +328,7 @@ def markdown(payload: dict[str, Any]) -> list[str]:
     lines = [
         "# Capture slots: deadline vs neighbours fused, AP and latency",
         "",
-        f"Machine: {info['cpu']}, {info['cores']} cores, torch {info['torch']}; edge "
+        f"{host_line(info)}; edge "
         f"`{payload['model']}` on loopback, restarted per deadline. VFF {cfg['dtype']} zstd "
         f"frames (mean {cfg['mean_body_kB']:.1f} kB, {cfg['mean_airtime_ms']:.0f} ms of "
         f"airtime each at {cfg['channel_bps'] / 1e6:.1f} Mbit/s) queue on one DSRC channel in "

@@ -9,7 +9,7 @@ The runtime core, what a vehicle and the edge execute (none of it imports the la
 - the seam: ``vehicle`` (points -> payload) and ``edge`` (payloads -> boxes, who was fused
   and why), and ``cooperative`` (both, over the codec, for frames on disk);
 - ``signing``: per-vehicle Ed25519 frame signatures; ``errors``: the error tree every boundary
-  maps once.
+  maps once; ``heap``: the allocator setting a process running the detector starts with.
 
 Beside it: ``sim`` (the multi-vehicle LiDAR simulator), ``lab`` (the offline lab: samples,
 datasets, training, evaluation, reports, inspection) and ``cli`` (the ``fcooper`` command).

@@ -21,6 +21,8 @@ from fcooper.heap import retain_freed_memory
 __all__ = [
     "StepLog",
     "benchmark_options",
+    "conv_gflops",
+    "host_line",
     "machine_info",
     "median_ms",
     "run_benchmark",
@@ -37,22 +39,51 @@ def _cpu_model() -> str:
     return platform.processor() or "unknown"
 
 
-def machine_info() -> dict[str, str | int]:
-    """CPU model, usable cores, torch threads, OS and library versions."""
+def conv_gflops(repeats: int = 7) -> float:
+    """This host's speed on the detector's kind of work, to compare timings across hosts that
+    report the same CPU name: GFLOP/s of one thread on a 3 x 3 Conv2d, 64 -> 64 channels over
+    a 64 x 64 map (the ``lite`` RPN's first block), median of ``repeats``. Two "AMD EPYC"
+    session boxes differed by about 30 % on every stage."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        conv = torch.nn.Conv2d(64, 64, 3, padding=1, bias=False).eval()
+        x = torch.rand(1, 64, 64, 64, generator=torch.Generator().manual_seed(0))
+        with torch.inference_mode():
+            ms = median_ms(lambda: conv(x), repeats, warmup=2)
+    finally:
+        torch.set_num_threads(threads)
+    flop = 2 * 64 * 64 * 9 * 64 * 64
+    return flop / (ms * 1e-3) / 1e9
+
+
+def machine_info() -> dict[str, str | int | float]:
+    """CPU model, usable cores, torch threads, OS and library versions, and the host's speed
+    (:func:`conv_gflops`, under ``conv_gflops``)."""
     cores = (
         len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 0
     )
-    info: dict[str, str | int] = {
+    info: dict[str, str | int | float] = {
         "cpu": _cpu_model(),
         "cores": cores,
         "torch_threads": torch.get_num_threads(),
         "os": f"{platform.system()} {platform.release()}",
         "python": platform.python_version(),
         "torch": torch.__version__,
+        "conv_gflops": round(conv_gflops(), 1),
     }
     if torch.cuda.is_available():
         info["gpu"] = torch.cuda.get_device_name(0)
     return info
+
+
+def host_line(info: dict[str, Any]) -> str:
+    """``Machine: AMD EPYC, 2 cores (one thread: 38 GFLOP/s on a 3x3 conv), torch 2.13.0+cpu``
+    for a results file's text, from :func:`machine_info`."""
+    speed = ""
+    if "conv_gflops" in info:  # results written before it was recorded have none
+        speed = f" (one thread: {info['conv_gflops']:g} GFLOP/s on a 3x3 conv)"
+    return f"Machine: {info['cpu']}, {info['cores']} cores{speed}, torch {info['torch']}"
 
 
 def median_ms(fn: Callable[[], object], repeats: int, warmup: int = 1) -> float:
