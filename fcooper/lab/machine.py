@@ -47,10 +47,10 @@ def conv_gflops(repeats: int = 7) -> float:
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
-        conv = torch.nn.Conv2d(64, 64, 3, padding=1, bias=False).eval()
-        x = torch.rand(1, 64, 64, 64, generator=torch.Generator().manual_seed(0))
+        g = torch.Generator().manual_seed(0)  # not the global RNG: a benchmark's draws stay
+        x, w = torch.rand(1, 64, 64, 64, generator=g), torch.rand(64, 64, 3, 3, generator=g)
         with torch.inference_mode():
-            ms = median_ms(lambda: conv(x), repeats, warmup=2)
+            ms = median_ms(lambda: torch.nn.functional.conv2d(x, w, padding=1), repeats, 2)
     finally:
         torch.set_num_threads(threads)
     flop = 2 * 64 * 64 * 9 * 64 * 64
