@@ -72,13 +72,15 @@ def vff_connections(
     frac = u - base
     t = torch.as_tensor(tol, dtype=torch.float64, device=device) / size  # tol in voxel units
     step = torch.where(frac < t, -1, torch.where(frac > 1 - t, 1, 0))  # (V, 3) in {-1, 0, 1}
-    corners = _CORNERS.to(device)  # (8, 3)
-    usable = (corners[None] <= (step != 0).long()[:, None]).all(dim=2)  # (V, 8)
-    target = base[:, None, :] + corners[None] * step[:, None, :]  # (V, 8, 3)
-    inside = ((target >= 0) & (target < dims)).all(dim=2)
-    keep = usable & inside
-    source = torch.arange(len(coords), device=device)[:, None].expand(-1, 8)[keep]
-    return source, target[keep]
+    # Corner k of _CORNERS moves along the axes of its bits (x = 4, y = 2, z = 1); a voxel
+    # reaches the corners that move only along axes it steps on: 1, 2, 4 or 8 of them.
+    moves = (step != 0).long()
+    axes = moves[:, 0] << 2 | moves[:, 1] << 1 | moves[:, 2]  # (V,)
+    k = torch.arange(8, device=device)
+    source, corner = ((k[None] & ~axes[:, None]) == 0).nonzero(as_tuple=True)  # (E,), (E,)
+    target = base[source] + _CORNERS.to(device)[corner] * step[source]  # (E, 3)
+    inside = ((target >= 0) & (target < dims)).all(dim=1)
+    return source[inside], target[inside]
 
 
 def vff(
