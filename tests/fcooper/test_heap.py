@@ -53,7 +53,7 @@ def _warm_faults(mode: str) -> tuple[bool, int]:
 @pytest.mark.skipif(
     platform.system() != "Linux" or platform.libc_ver()[0] != "glibc", reason="glibc's mallopt"
 )
-def test_warm_passes_page_fault_nothing_once_the_heap_retains_freed_memory() -> None:
+def test_warm_passes_hardly_page_fault_once_the_heap_retains_freed_memory() -> None:
     retained, faults = _warm_faults("retain")
     assert retained  # both thresholds took
     assert faults <= 3 * 1024, f"{faults} page faults in 10 warm passes"
