@@ -37,6 +37,7 @@ from fcooper.lab.evaluate import EvalFrame, eval_frames, operating_points, overa
 from fcooper.lab.machine import (
     StepLog,
     benchmark_options,
+    cell,
     machine_info,
     run_benchmark,
     write_results,
@@ -174,11 +175,6 @@ def _anatomy(samples: list[Sample], frames: list[EvalFrame]) -> dict[str, dict[s
     }
 
 
-def _fixed(value: float, digits: int) -> str:
-    """``value`` to ``digits`` decimals; "-" for the median of no false positive at all."""
-    return "-" if math.isnan(value) else f"{value:.{digits}f}"
-
-
 def _verdicts(rows: list[dict[str, Any]]) -> list[str]:
     """The §9 targets against the as-simulated rows."""
     out = []
@@ -265,7 +261,7 @@ def main() -> None:
             "| under it | FP | median range (m) | median score |",
             "|---|---:|---:|---:|",
             *(
-                f"| {kind} | {a['fp']} | {_fixed(a['range_m'], 1)} | {_fixed(a['score'], 2)} |"
+                f"| {kind} | {a['fp']} | {cell(a['range_m'], '.1f')} | {cell(a['score'], '.2f')} |"
                 for kind, a in anatomy.items()
             ),
         ]

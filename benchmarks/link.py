@@ -37,7 +37,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from fcooper.lab.machine import StepLog, machine_info, run_benchmark, write_results
+from fcooper.lab.machine import StepLog, cell, machine_info, run_benchmark, write_results
 from netem import PROFILES, LinkProxy, SharedChannel, get_profile, predict, vehicles_per_channel
 from netem.model import frame_cost_s, segments
 from netem.tc import netns_exec, tc_link, tc_unavailable
@@ -288,7 +288,7 @@ def _header(
         one = max((abs(_error(r)) for r in big if r["senders"] == 1), default=math.nan)
         last = max((abs(_error(r, "_last")) for r in big if r["senders"] > 1), default=math.nan)
         ok = "yes" if max(one, 0 if math.isnan(last) else last) <= TARGET else "no"
-        shown = "-" if math.isnan(last) else f"{last:.1%}"  # the tc path: one sender only
+        shown = cell(last, ".1%")  # "-" on the tc path: one sender only
         lines.append(f"| {path} | {profile} | {one:.1%} | {shown} | {ok} |")
     fixed = "about 1 ms per direction"
     alone = [r for r in rows if (r["path"], r["profile"], r["senders"]) == ("proxy", "nr-v2x", 1)]

@@ -21,7 +21,7 @@ import numpy as np
 
 from fcooper.lab.datasets import default_data_root
 from fcooper.lab.evaluate import frame_ap
-from fcooper.lab.machine import StepLog, benchmark_options, run_benchmark, write_results
+from fcooper.lab.machine import StepLog, benchmark_options, cell, run_benchmark, write_results
 from fcooper.lab.report import percent, run_evaluation, visibility
 from fcooper.model.weights import SHIPPED_WEIGHTS
 
@@ -88,7 +88,7 @@ def main() -> None:
                 row = index.get((m, scenario, lidar, rng))
                 cells.append(percent(row.ap) if row else "-")
         cars, share = seen.get((scenario, lidar), (0, math.nan))
-        cells += [str(cars), "-" if math.isnan(share) else f"{share:.0%}"]
+        cells += [str(cars), cell(share, ".0%")]
         lines.append(f"| {scenario} | {lidar} | " + " | ".join(cells) + " |")
     lines += [
         "",

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import platform
 import statistics
@@ -21,6 +22,7 @@ from fcooper.heap import retain_freed_memory
 __all__ = [
     "StepLog",
     "benchmark_options",
+    "cell",
     "conv_gflops",
     "host_line",
     "machine_info",
@@ -84,6 +86,12 @@ def host_line(info: dict[str, Any]) -> str:
     if "conv_gflops" in info:  # results written before it was recorded have none
         speed = f" (one thread: {info['conv_gflops']:g} GFLOP/s on a 3x3 conv)"
     return f"Machine: {info['cpu']}, {info['cores']} cores{speed}, torch {info['torch']}"
+
+
+def cell(value: float, spec: str) -> str:
+    """A results table's cell: ``value`` formatted by ``spec`` (e.g. ``".0%"``), ``-`` for NaN
+    (nothing to show)."""
+    return "-" if math.isnan(value) else format(value, spec)
 
 
 def median_ms(fn: Callable[[], object], repeats: int, warmup: int = 1) -> float:

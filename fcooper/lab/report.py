@@ -27,7 +27,7 @@ from fcooper.lab.evaluate import (
     operating_points,
 )
 from fcooper.lab.inspection import DEFAULT_MIN_POINTS
-from fcooper.lab.machine import machine_info
+from fcooper.lab.machine import cell, machine_info
 from fcooper.lab.samples import GroundTruth
 from fcooper.model.weights import display_path, load_detector
 
@@ -169,7 +169,7 @@ def _operating_table(operating: dict[str, dict[str, OperatingPoint]]) -> list[st
 
 def percent(ap: float) -> str:
     """An AP in [0, 1] as the tables print it: percent with one decimal, ``-`` for NaN."""
-    return "-" if math.isnan(ap) else f"{100 * ap:.1f}"
+    return cell(100 * ap, ".1f")
 
 
 def visibility(rows: Sequence[APRow]) -> dict[tuple[str, str], tuple[int, float]]:
@@ -209,7 +209,7 @@ def _table(rows: Sequence[APRow], thr: float) -> list[str]:
                 d3 = index.get((scenario, lidar, truth, rng, "3d"))
                 cells.append(f"{percent(bev.ap)} ({percent(d3.ap)})" if bev and d3 else "-")
         share = seen.get((scenario, lidar), (0, math.nan))[1]
-        cells.append("-" if math.isnan(share) else f"{share:.0%}")
+        cells.append(cell(share, ".0%"))
         out.append(f"| {scenario} | {lidar} | " + " | ".join(cells) + " |")
     return out
 
