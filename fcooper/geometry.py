@@ -227,7 +227,7 @@ def _intersection_area(pa: Array, pb: Array) -> Array:
     cand = np.concatenate([pa, pb, cross_pts], axis=1)  # (N, 24, 2)
     valid = np.concatenate([_inside(pa, pb), _inside(pb, pa), cross_ok.reshape(n, 16)], axis=1)
     count = valid.sum(axis=1)
-    centre = (cand * valid[..., None]).sum(axis=1) / np.maximum(count, 1)[:, None]
+    centre = np.where(valid[..., None], cand, 0.0).sum(axis=1) / np.maximum(count, 1)[:, None]
     rel = cand - centre[:, None, :]
     angle = np.where(valid, np.arctan2(rel[..., 1], rel[..., 0]), np.inf)
     order = np.argsort(angle, axis=1)
