@@ -7,7 +7,9 @@ The runtime core, what a vehicle and the edge execute (none of it imports the la
 - ``fusion``: VFF, SFF, raw and late fusion as tensor functions; ``reducers``: channel and
   foreground selection; ``codec``: wire format v1;
 - the seam: ``vehicle`` (points -> payload) and ``edge`` (payloads -> boxes, who was fused
-  and why), and ``cooperative`` (both, over the codec, for frames on disk);
+  and why), ``area`` (one capture slot's payloads -> the area's boxes and every vehicle's
+  answer, one detector pass per tile), and ``cooperative`` (both, over the codec, for frames
+  on disk);
 - ``signing``: per-vehicle Ed25519 frame signatures; ``errors``: the error tree every boundary
   maps once; ``heap``: the allocator setting a process running the detector starts with.
 

@@ -49,6 +49,7 @@ from fcooper.fusion import late_boxes, raw_points, sff, vff
 from fcooper.geometry import pose_to_matrix, relative_transform, transform_boxes
 from fcooper.model import Detections, Detector, VoxelFeatures
 from fcooper.vehicle import Stopwatch, check_points
+from fcooper.voxel import VoxelGrid
 
 __all__ = [
     "MODES",
@@ -60,8 +61,10 @@ __all__ = [
     "check_frame",
     "check_model",
     "check_values",
+    "finish",
     "fuse",
     "fuse_and_detect",
+    "fusion_input",
     "select_neighbours",
 ]
 
@@ -314,21 +317,24 @@ def fuse(
     tol: float = 0.1,
     generator: torch.Generator | None = None,
     clock: Stopwatch | None = None,
+    sender_grid: VoxelGrid | None = None,
 ) -> torch.Tensor:
     """Fusion and the detector's stages up to the RPN: the RPN's input ``(1, S, H, W)``.
 
     kind ``voxel``: ``own`` and senders' :class:`VoxelFeatures` -> VFF -> middle layers;
     ``spatial``: ``own (S, H, W)`` and senders' :class:`SentMap` -> SFF; ``points``:
     ``own (N, 4)`` and senders' ``(N_k, 4)`` float32 numpy clouds -> raw fusion -> voxelize
-    (``generator``: VoxelNet's random sampling) + VFE + middle. Senders come with ``T_r_s``.
-    Differentiable (training calls it with gradients on); ``clock`` times each stage.
+    (``generator``: VoxelNet's random sampling) + VFE + middle. Senders come with ``T_r_s``;
+    their voxels and cells lie in ``sender_grid`` (default: ``det``'s grid; an area tile's
+    detector has a larger one, :mod:`fcooper.area`). Differentiable (training calls it with
+    gradients on); ``clock`` times each stage.
     """
     clock = clock or Stopwatch()
     grid = det.config.grid
     if kind == "voxel":
         assert isinstance(own, VoxelFeatures)
         with clock.stage("fuse"):
-            fused = vff(own, senders, grid, tol).table
+            fused = vff(own, senders, grid, tol, sender_grid).table
         with clock.stage("middle"):
             return det.spatial_features([fused])
     if kind == "spatial":
@@ -336,7 +342,7 @@ def fuse(
         with clock.stage("fuse"):
             spatial = own
             for sent, T in senders:  # maxout is associative: one sender at a time
-                spatial = sff(spatial, [(sent.values, T)], grid, sent.channels)
+                spatial = sff(spatial, [(sent.values, T)], grid, sent.channels, sender_grid)
         return spatial[None]
     if kind == "points":
         assert isinstance(own, np.ndarray)
@@ -351,6 +357,18 @@ def fuse(
     raise InputError("kind", f"{kind!r} has no fused spatial map (voxel, spatial or points)")
 
 
+def fusion_input(payload: Payload) -> Any:
+    """What :func:`fuse` takes of a sender's payload: :class:`VoxelFeatures` (voxel), a
+    :class:`SentMap` (spatial), the ``(N, 4)`` points, or :class:`Detections` (boxes)."""
+    if isinstance(payload, VoxelPayload):
+        return payload.to_features()
+    if isinstance(payload, SpatialPayload):
+        return SentMap(payload.to_map(), torch.from_numpy(payload.channels))
+    if isinstance(payload, PointsPayload):
+        return payload.points
+    return payload.to_detections()
+
+
 def _detect(
     det: Detector,
     own: Payload,
@@ -359,31 +377,38 @@ def _detect(
     clock: Stopwatch,
 ) -> Detections:
     """Fuse by the payload kind, then the detector's remaining stages, each timed."""
+    inputs = [(fusion_input(p), T) for p, T in senders if p.kind == own.kind]
     if isinstance(own, BoxesPayload):
-        theirs = [(p.to_detections(), T) for p, T in senders if isinstance(p, BoxesPayload)]
         with clock.stage("fuse"):
             cfg = det.config
-            return late_boxes(own.to_detections(), theirs, cfg.grid, cfg.nms_iou, cfg.vote_iou)
+            return late_boxes(own.to_detections(), inputs, cfg.grid, cfg.nms_iou, cfg.vote_iou)
     own_input: FuseInput
-    inputs: list[tuple[Any, Matrix]]
     if isinstance(own, PointsPayload):
         own_input = own.points
-        inputs = [(p.points, T) for p, T in senders if isinstance(p, PointsPayload)]
     elif isinstance(own, VoxelPayload):
         own_input = own.to_features()
-        inputs = [(p.to_features(), T) for p, T in senders if isinstance(p, VoxelPayload)]
     else:
         own_input = own.to_map(dense=True)  # (S, H, W); channels not sent are 0
-        inputs = [
-            (SentMap(p.to_map(), torch.from_numpy(p.channels)), T)
-            for p, T in senders
-            if isinstance(p, SpatialPayload)
-        ]
     spatial = fuse(det, own.kind, own_input, inputs, tol=settings.tol, clock=clock)
+    return finish(det, spatial, clock)
+
+
+def finish(
+    det: Detector, spatial: torch.Tensor, clock: Stopwatch, sensors: torch.Tensor | None = None
+) -> Detections:
+    """The detector's stages after fusion on a fused map ``(1, S, H, W)``, each timed: ``rpn``,
+    ``nms`` (decoding, NMS and voting), ``refine``. Boxes in the map's frame.
+
+    sensors: ``(K, 2)`` x, y of the LiDARs whose features the map holds, in its frame; the
+    refiner reads each box's direction to the nearest. None: the receiver's, at the origin."""
     with clock.stage("rpn"):
         scores, deltas, maps_for_refiner = det.rpn_maps(spatial.to(det.device))
     with clock.stage("nms"):
         (kept,) = det.postprocess(scores, deltas)
     with clock.stage("refine"):
-        boxes = det.refine(maps_for_refiner[0], kept.boxes)
+        nearest = None
+        if sensors is not None and len(kept):
+            sensors = sensors.to(kept.boxes)
+            nearest = sensors[torch.cdist(kept.boxes[:, :2], sensors).argmin(dim=1)]
+        boxes = det.refine(maps_for_refiner[0], kept.boxes, nearest)
     return Detections(boxes, kept.scores)

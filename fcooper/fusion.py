@@ -50,12 +50,18 @@ class FusedVoxels:
 
 
 def vff_connections(
-    coords: torch.Tensor, T_r_s: Matrix, grid: VoxelGrid, tol: float
+    coords: torch.Tensor,
+    T_r_s: Matrix,
+    grid: VoxelGrid,
+    tol: float,
+    sender_grid: VoxelGrid | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Receiver voxels connected to each sender voxel (paper §3.1, Fig. 5 cases a-d).
 
-    coords: (V, 3) int64 sender voxel coordinates in ``grid`` (sender LiDAR frame).
+    coords: (V, 3) int64 sender voxel coordinates in ``sender_grid`` (default ``grid``; sender
+            LiDAR frame).
     T_r_s:  (4, 4) sender -> receiver transform.
+    grid:   the receiver's grid (an area tile's may be larger, with the same voxel size).
     tol:    metres; a centre closer than this to a boundary also touches the voxel beyond it.
     Returns ``(source, target)``: (E,) indices into ``coords`` and (E, 3) receiver coordinates,
     E = sum over voxels of 1, 2, 4 or 8; targets outside the grid are already removed.
@@ -65,7 +71,10 @@ def vff_connections(
     lo = torch.tensor(grid.range_min, dtype=torch.float64, device=device)
     dims = torch.tensor(grid.grid_size, dtype=torch.long, device=device)
     T = torch.as_tensor(T_r_s, dtype=torch.float64, device=device)
-    centres = lo + (coords.double() + 0.5) * size  # (V, 3) sender frame
+    src = sender_grid or grid
+    src_lo = torch.tensor(src.range_min, dtype=torch.float64, device=device)
+    src_size = torch.tensor(src.voxel_size, dtype=torch.float64, device=device)
+    centres = src_lo + (coords.double() + 0.5) * src_size  # (V, 3) sender frame
     moved = centres @ T[:3, :3].T + T[:3, 3]  # (V, 3) receiver frame
     u = (moved - lo) / size  # continuous voxel coordinate
     base = torch.floor(u).long()
@@ -88,17 +97,19 @@ def vff(
     senders: Sequence[tuple[VoxelFeatures, Matrix]],
     grid: VoxelGrid,
     tol: float,
+    sender_grid: VoxelGrid | None = None,
 ) -> FusedVoxels:
     """Voxel feature fusion: maxout of the receiver's and every sender's voxel features.
 
     receiver: the receiver's table (its own grid). senders: ``(table, T_r_s)`` pairs, any number
-    (0..K), in any order (maxout is commutative). Returns the union table in the receiver grid.
+    (0..K), in any order (maxout is commutative), their coordinates in ``sender_grid`` (default
+    ``grid``). Returns the union table in the receiver grid.
     """
     keys = [receiver.keys]
     feats = [receiver.features]
     dropped = 0
     for table, T_r_s in senders:
-        source, target = vff_connections(table.coords, T_r_s, grid, tol)
+        source, target = vff_connections(table.coords, T_r_s, grid, tol, sender_grid)
         dropped += len(table) - int(torch.unique(source).numel())
         keys.append(grid.keys(target))
         feats.append(table.features[source])
@@ -114,17 +125,21 @@ def vff(
 
 
 def _bev_warp_indices(
-    T_r_s: Matrix, grid: VoxelGrid, device: torch.device
+    T_r_s: Matrix, grid: VoxelGrid, device: torch.device, sender_grid: VoxelGrid
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """For every receiver BEV cell, the sender cell whose area its centre falls in.
+    """For every receiver BEV cell of ``grid``, the ``sender_grid`` cell its centre falls in.
 
     Returns ``(cells, source)``: receiver linear cell indices ``iy * nx + ix`` that have a
-    sender cell, and the matching sender linear cell indices. Uses the inverse transform, so
-    the warped map has no holes where a rotation would leave forward-mapped cells apart.
+    sender cell, and the matching sender linear cell indices ``jy * nx_s + jx``. Uses the
+    inverse transform, so the warped map has no holes where a rotation would leave
+    forward-mapped cells apart.
     """
     nx, ny, _ = grid.grid_size
     vx, vy = grid.voxel_size[0], grid.voxel_size[1]
     x0, y0 = grid.range_min[0], grid.range_min[1]
+    snx, sny, _ = sender_grid.grid_size
+    svx, svy = sender_grid.voxel_size[0], sender_grid.voxel_size[1]
+    sx0, sy0 = sender_grid.range_min[0], sender_grid.range_min[1]
     # 2D rigid part of T_s_r = inv(T_r_s): yaw and x, y (ground vehicles on level ground).
     yaw = math.atan2(T_r_s[1, 0], T_r_s[0, 0])
     c, s = math.cos(yaw), math.sin(yaw)
@@ -136,11 +151,11 @@ def _bev_warp_indices(
     py = y0 + (iy.double() + 0.5) * vy - ty
     sx = c * px + s * py  # rotate by -yaw: receiver frame -> sender frame
     sy = -s * px + c * py
-    jx = torch.floor((sx - x0) / vx).long()
-    jy = torch.floor((sy - y0) / vy).long()
-    ok = (jx >= 0) & (jx < nx) & (jy >= 0) & (jy < ny)
+    jx = torch.floor((sx - sx0) / svx).long()
+    jy = torch.floor((sy - sy0) / svy).long()
+    ok = (jx >= 0) & (jx < snx) & (jy >= 0) & (jy < sny)
     cells = (iy * nx + ix)[ok]
-    return cells, (jy * nx + jx)[ok]
+    return cells, (jy * snx + jx)[ok]
 
 
 def sff(
@@ -148,14 +163,18 @@ def sff(
     senders: Sequence[tuple[torch.Tensor, Matrix]],
     grid: VoxelGrid,
     channels: torch.Tensor | None = None,
+    sender_grid: VoxelGrid | None = None,
 ) -> torch.Tensor:
     """Spatial feature fusion of BEV maps ``(S, H, W)`` (H = ny, W = nx of ``grid``).
 
-    senders: ``(map, T_r_s)`` pairs; a map holds all S channels, or only ``channels`` (then it
-    is ``(len(channels), H, W)``: the channels sent, in that order). Channels a sender did not
-    send keep the receiver's values. Returns the fused ``(S, H, W)`` map; inputs are unchanged.
+    senders: ``(map, T_r_s)`` pairs on ``sender_grid`` (default ``grid``: ``(S, H, W)``); a map
+    holds all S channels, or only ``channels`` (then it is ``(len(channels), Hs, Ws)``: the
+    channels sent, in that order). Channels a sender did not send keep the receiver's values.
+    Returns the fused ``(S, H, W)`` map; inputs are unchanged.
     """
     S, H, W = receiver.shape
+    src = sender_grid or grid
+    Ws, Hs, _ = src.grid_size
     fused = receiver.reshape(S, H * W).clone()
     sent = (
         torch.arange(S, device=receiver.device)
@@ -164,13 +183,13 @@ def sff(
     )
     part = fused[sent]  # (len(sent), H*W) copy of the channels senders may raise
     for sender_map, T_r_s in senders:
-        if sender_map.shape != (len(sent), H, W):
+        if sender_map.shape != (len(sent), Hs, Ws):
             raise ValueError(
                 f"sender map {tuple(sender_map.shape)} does not match {len(sent)} channels "
-                f"on the receiver grid {H} x {W}"
+                f"on the sender grid {Hs} x {Ws}"
             )
-        flat = sender_map.reshape(len(sent), H * W)
-        cells, source = _bev_warp_indices(T_r_s, grid, receiver.device)
+        flat = sender_map.reshape(len(sent), Hs * Ws)
+        cells, source = _bev_warp_indices(T_r_s, grid, receiver.device, src)
         # Keep the map sparse: only the sender's occupied cells can raise a maximum.
         occupied = (flat.amax(dim=0) > 0)[source]
         cells, source = cells[occupied], source[occupied]

@@ -33,6 +33,7 @@ RUNTIME = [
     "codec",
     "vehicle",
     "edge",
+    "area",
     "cooperative",
     "signing",
     "errors",

@@ -157,12 +157,19 @@ class Detector(nn.Module):
             Detections(self.refine(m, d.boxes), d.scores) for m, d in zip(maps, kept, strict=True)
         ]
 
-    def refine(self, maps: Sequence[torch.Tensor], boxes: torch.Tensor) -> torch.Tensor:
+    def refine(
+        self,
+        maps: Sequence[torch.Tensor],
+        boxes: torch.Tensor,
+        sensors: torch.Tensor | None = None,
+    ) -> torch.Tensor:
         """The preset's ``refine_passes`` of the box refiner over one sample's ``boxes (N, 7)``
-        (``maps`` as :meth:`rpn_maps` gives them); the boxes as they are without a refiner."""
+        (``maps`` as :meth:`rpn_maps` gives them, on this detector's grid); the boxes as they
+        are without a refiner. ``sensors (N, 2)``: where each box's sensor sits (the refiner
+        reads the direction to it); None: the frame's origin, the vehicle's own LiDAR."""
         if self.refiner is not None:
             for _ in range(self.config.refine_passes):
-                boxes = self.refiner.refine(maps, boxes)
+                boxes = self.refiner.refine(maps, boxes, self.config.grid, sensors)
         return boxes
 
     def forward(self, clouds: Sequence[torch.Tensor]) -> list[Detections]:

@@ -131,12 +131,14 @@ class BoxRefiner(nn.Module):
         nn.init.zeros_(self.out.weight)
         nn.init.zeros_(self.out.bias)
 
-    def _box_inputs(self, boxes: torch.Tensor) -> torch.Tensor:
+    def _box_inputs(self, boxes: torch.Tensor, sensors: torch.Tensor | None) -> torch.Tensor:
         """(N, 5): log length and width against the anchor's, the range of the box centre
-        (in units of the grid's reach) and the unit vector to the sensor in the box frame."""
+        (in units of the trained grid's reach) and the unit vector to the sensor in the box
+        frame; the sensor is at the frame's origin, or at ``sensors (N, 2)``."""
         la, wa, _ = self.anchor_size
-        rng = torch.linalg.norm(boxes[:, :2], dim=1).clamp(min=1e-3)
-        bearing = torch.atan2(-boxes[:, 1], -boxes[:, 0]) - boxes[:, 6]
+        offset = boxes[:, :2] if sensors is None else boxes[:, :2] - sensors.to(boxes)
+        rng = torch.linalg.norm(offset, dim=1).clamp(min=1e-3)
+        bearing = torch.atan2(-offset[:, 1], -offset[:, 0]) - boxes[:, 6]
         return torch.stack(
             [
                 torch.log(boxes[:, 3] / la),
@@ -148,21 +150,36 @@ class BoxRefiner(nn.Module):
             dim=1,
         )
 
-    def forward(self, maps: Sequence[torch.Tensor], boxes: torch.Tensor) -> torch.Tensor:
-        """maps: ``(C_i, H_i, W_i)`` of one sample, each covering the grid's x, y range;
-        boxes: (N, 7) in its frame -> residuals (N, 7)."""
+    def forward(
+        self,
+        maps: Sequence[torch.Tensor],
+        boxes: torch.Tensor,
+        grid: VoxelGrid | None = None,
+        sensors: torch.Tensor | None = None,
+    ) -> torch.Tensor:
+        """maps: ``(C_i, H_i, W_i)`` of one sample, each covering ``grid``'s x, y range (the
+        trained grid's by default; an area tile's may be larger); boxes: (N, 7) in its frame;
+        sensors: (N, 2) where each box's sensor sits in that frame (None: the origin) ->
+        residuals (N, 7)."""
         if len(boxes) == 0:
             return boxes.new_zeros((0, 7))
         fixed = boxes.detach()
-        samples = torch.cat([sample_box_grid(m, fixed, self.grid) for m in maps], dim=1)
+        grid = grid or self.grid
+        samples = torch.cat([sample_box_grid(m, fixed, grid) for m in maps], dim=1)
         samples = samples.transpose(1, 2)  # (N, P, C)
         reduced = self.reduce(samples).reshape(len(boxes), -1)  # (N, P * width)
-        hidden = self.mlp(torch.cat([reduced, self._box_inputs(fixed)], dim=1))
+        hidden = self.mlp(torch.cat([reduced, self._box_inputs(fixed, sensors)], dim=1))
         return self.out(hidden)
 
-    def refine(self, maps: Sequence[torch.Tensor], boxes: torch.Tensor) -> torch.Tensor:
-        """Refined ``boxes (N, 7)``; yaw kept in [-pi, pi)."""
-        refined = decode_refinement(self(maps, boxes), boxes)
+    def refine(
+        self,
+        maps: Sequence[torch.Tensor],
+        boxes: torch.Tensor,
+        grid: VoxelGrid | None = None,
+        sensors: torch.Tensor | None = None,
+    ) -> torch.Tensor:
+        """Refined ``boxes (N, 7)`` (arguments as :meth:`forward`); yaw kept in [-pi, pi)."""
+        refined = decode_refinement(self(maps, boxes, grid, sensors), boxes)
         refined[:, 6] = torch.remainder(refined[:, 6] + math.pi, 2 * math.pi) - math.pi
         return refined
 

@@ -1,0 +1,196 @@
+"""Area fusion: one pass per slot over tiles equals the per-receiver seam where they meet."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+
+from fcooper.area import Area, fuse_area, receptive_radius, tile_detector
+from fcooper.codec import WireFrame, decode, encode
+from fcooper.edge import FusionSettings, fuse_and_detect
+from fcooper.errors import ConfigError, ModelMismatchError
+from fcooper.geometry import bev_iou
+from fcooper.model import Detector, get_preset
+from fcooper.model.weights import SHIPPED_WEIGHTS, load_detector
+from fcooper.sim import SimConfig, simulate_frames
+from fcooper.vehicle import extract
+
+MODEL = "tiny:test"
+KINDS = ("voxel", "spatial", "points", "boxes")
+
+
+@pytest.fixture(scope="module")
+def det() -> Detector:
+    torch.manual_seed(0)
+    # Untrained: no score threshold, so that every mode produces boxes to compare.
+    return Detector(replace(get_preset("tiny"), score_threshold=0.0)).eval()
+
+
+def _cloud(seed: int) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    xyz = np.column_stack([rng.uniform(-14, 14, (3000, 2)), rng.uniform(-2.5, 0.5, 3000)])
+    return np.column_stack([xyz, rng.uniform(0, 1, 3000)]).astype(np.float32)
+
+
+def _upload(
+    det: Detector,
+    vid: str,
+    kind: str,
+    x: float = 0.0,
+    yaw: float = 0.3,
+    seed: int = 0,
+    sigma: tuple[float, float] | None = None,
+) -> WireFrame:
+    payload = extract(det, _cloud(seed), kind).payload
+    return WireFrame(vid, 0, 0.0, (x, 0.0, 1.7, 0.0, 0.0, yaw), MODEL, payload, sigma)
+
+
+def _receiver_area(det: Detector, frame: WireFrame) -> Area:
+    """An area whose frame and single tile are the receiver's frame and grid."""
+    nx, ny, _ = det.config.grid.grid_size
+    lo, hi = det.config.grid.range_min, det.config.grid.range_max
+    return Area(
+        origin=(frame.pose[0], frame.pose[1]),
+        yaw=frame.pose[5],
+        z=frame.pose[2],
+        extent=(lo[0], lo[1], hi[0], hi[1]),
+        tile_cells=(nx, ny),
+        margin_cells=0,
+    )
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_one_receiver_is_fuse_and_detect(det: Detector, kind: str) -> None:
+    """The receiver's frame and extent as the area: exactly the seam's boxes in its range."""
+    me = _upload(det, "car0", kind)
+    others = [_upload(det, "car1", kind, x=4.0, yaw=-0.4, seed=1)]
+    others.append(_upload(det, "car2", kind, x=-6.0, yaw=1.2, seed=2))
+    expected = fuse_and_detect(det, me, others, model=MODEL)
+    result = fuse_area(det, [me, *others], _receiver_area(det, me), model=MODEL)
+    got = result.answers["car0"]
+    inside = det.config.grid.in_bev_range(expected.detections.boxes)
+    assert len(got.detections) > 0
+    assert torch.equal(got.detections.boxes, expected.detections.boxes[inside])
+    assert torch.equal(got.detections.scores, expected.detections.scores[inside])
+    np.testing.assert_allclose(got.world_boxes, expected.world_boxes[inside.numpy()], atol=1e-5)
+    assert got.mode == expected.mode and set(got.fused) == {"car1", "car2"}
+    assert len(got.seen_by) == len(got.detections)
+
+
+def _scene() -> list[WireFrame]:
+    """Three VLP-16 vehicles of a test-split road, VFF u8 through the wire, shipped weights."""
+    loaded = load_detector(SHIPPED_WEIGHTS)
+    config = SimConfig(scenario="multi-lane", vehicles=3, frames=1, lidar="vlp16", seed=20_000)
+    _, frames, _ = next(iter(simulate_frames(config)))
+    uploads = []
+    for seq, (vid, frame) in enumerate(sorted(frames.items())):
+        payload = extract(loaded.detector, frame.points, "voxel").payload
+        wire = WireFrame(vid, seq, frame.t, tuple(frame.pose), loaded.model_id, payload)
+        uploads.append(decode(encode(wire, dtype="u8"), "zstd"))
+    return uploads
+
+
+@pytest.mark.slow
+def test_tiles_with_the_receptive_margin_equal_one_grid() -> None:
+    """Tiles of the trained grid's size with the exact margin give the boxes of one large
+    grid over the whole area, across the tiles' seams."""
+    lite = load_detector(SHIPPED_WEIGHTS).detector
+    uploads = _scene()
+    x, y = np.mean([f.pose[0] for f in uploads]), np.mean([f.pose[1] for f in uploads])
+    yaw = uploads[0].pose[5]
+    tiles = fuse_area(lite, uploads, Area((x, y), yaw, tile_cells=(128, 128)))
+    # One crop over the data, padded by the margin: the grid reaches as far as the tiles'.
+    one = fuse_area(lite, uploads, Area((x, y), yaw, margin_cells=receptive_radius(lite)))
+    assert len(one.tiles) == 1 and len(tiles.tiles) > 6
+    assert len(one.boxes) >= 5 and len(tiles.boxes) == len(one.boxes)
+    match = bev_iou(tiles.boxes, one.boxes).argmax(axis=1)
+    np.testing.assert_allclose(tiles.boxes, one.boxes[match], atol=2e-3)
+    np.testing.assert_allclose(tiles.scores, one.scores[match], atol=1e-4)
+    assert sorted(match.tolist()) == list(range(len(one.boxes)))
+    for vid, answer in tiles.answers.items():  # every car answered, each box seen by someone
+        assert len(answer.detections) == len(one.answers[vid].detections)
+        assert all(answer.seen_by)
+    # The trained refiner reads the direction to a box's sensor: per receiver always the
+    # receiver's, in the area the nearest upload's. Scores are the RPN's, exactly equal.
+    me = uploads[0]
+    grid = lite.config.grid
+    extent = (*grid.range_min[:2], *grid.range_max[:2])
+    area = Area(me.pose[:2], me.pose[5], me.pose[2], extent, grid.grid_size[:2], 0)
+    expected = fuse_and_detect(lite, me, uploads[1:])
+    got = fuse_area(lite, uploads, area).answers[me.vehicle_id]
+    inside = grid.in_bev_range(expected.detections.boxes)
+    assert torch.equal(got.detections.scores, expected.detections.scores[inside])
+    moved = (got.detections.boxes - expected.detections.boxes[inside]).abs().amax(dim=0)
+    assert moved[:2].max() < 0.2 and moved[6] < 0.1, moved
+    alone = fuse_and_detect(lite, me)
+    got = fuse_area(lite, [me], area).answers[me.vehicle_id]
+    assert torch.equal(
+        got.detections.boxes, alone.detections.boxes[grid.in_bev_range(alone.detections.boxes)]
+    )
+
+
+def test_seen_by_names_the_uploads_under_a_box(det: Detector) -> None:
+    near, far = _upload(det, "near", "voxel"), _upload(det, "far", "voxel", x=40.0, seed=1)
+    result = fuse_area(det, [near, far], Area(), model=MODEL)  # their data 12 m apart
+    assert len(result.boxes) == len(result.seen_by) > 0
+    xs = result.boxes[:, 0]
+    for x, seen in zip(xs, result.seen_by, strict=True):
+        assert seen in (("near",), ("far",), ())
+        if seen:
+            assert (seen == ("near",)) == (x < 20)
+    assert result.answers["near"].fused == ("far",) and result.answers["far"].fused == ("near",)
+    mine = result.answers["near"].detections.boxes  # the area's boxes in its range, its frame
+    assert 0 < len(mine) < len(result.boxes) and det.config.grid.in_bev_range(mine).all()
+
+
+def test_who_cannot_join_is_answered_per_receiver(det: Detector) -> None:
+    settings = FusionSettings(pose_gate=(0.5, 1.0))
+    shaky = _upload(det, "shaky", "voxel", sigma=(2.0, 0.1))
+    away = _upload(det, "away", "voxel", x=500.0, seed=1)
+    calm = _upload(det, "calm", "voxel", x=3.0, seed=2)
+    area = Area(extent=(-50.0, -50.0, 50.0, 50.0))
+    result = fuse_area(det, [shaky, away, calm], area, settings, model=MODEL)
+    assert set(result.answers) == {"shaky", "away", "calm"}
+    alone = fuse_and_detect(det, shaky, [away, calm], settings, model=MODEL)
+    assert torch.equal(result.answers["shaky"].detections.boxes, alone.detections.boxes)
+    assert {s.reason for s in result.answers["shaky"].skipped} == {"pose_gate"}
+    assert result.answers["away"].skipped[0].reason in ("range", "pose_gate")
+    assert "shaky" not in result.answers["calm"].fused
+
+
+def test_a_frame_of_another_model_is_refused(det: Detector) -> None:
+    frame = replace(_upload(det, "car0", "voxel"), model="tiny:other")
+    with pytest.raises(ModelMismatchError):
+        fuse_area(det, [frame], model=MODEL)
+
+
+def test_bad_areas_are_refused(det: Detector) -> None:
+    with pytest.raises(ConfigError, match="extent"):
+        Area(extent=(1.0, 0.0, 0.0, 1.0))
+    with pytest.raises(ConfigError, match="finite"):
+        Area(origin=(float("nan"), 0.0))
+    with pytest.raises(ConfigError, match="divisible"):
+        fuse_area(det, [_upload(det, "car0", "voxel")], Area(tile_cells=(60, 64)), model=MODEL)
+
+
+def test_receptive_radius_bounds_the_rpn(det: Detector) -> None:
+    """No input cell beyond the radius changes an output cell's features."""
+    S = det.config.spatial_channels
+    spatial = torch.rand(1, S, 128, 128, requires_grad=True)
+    det.rpn.features(spatial)[0, :, 32, 32].sum().backward()
+    assert spatial.grad is not None
+    support = spatial.grad[0].abs().sum(0).nonzero()
+    centre = 32 * 2  # the output cell's input cells are 64 and 65
+    reach = int(max((support - centre).abs().max(), (support - centre - 1).abs().min()))
+    rpn_only = receptive_radius(det) - 7  # tiny has a refiner: 7 cells of sampling reach
+    assert reach <= rpn_only
+
+
+def test_tile_detector_shares_the_weights(det: Detector) -> None:
+    tile = tile_detector(det, (128, 96))
+    assert tile.config.grid.grid_size[:2] == (128, 96)
+    assert tile.rpn is det.rpn and tile.vfe is det.vfe
+    assert tile_detector(det, (128, 96)) is tile and tile_detector(det, (64, 64)) is det
