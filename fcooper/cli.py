@@ -79,9 +79,16 @@ def simulate(
         Path, typer.Option("--out", "-o", help="Directory to write (DESIGN.md §4 layout).")
     ],
     scenario: Annotated[
-        str, typer.Option(help="multi-lane | intersection | parking-lot (paper §4.2).")
+        str,
+        typer.Option(
+            help="multi-lane | intersection | parking-lot (paper §4.2) | corridor (300+ m of "
+            "street with kerbside parking for 10-100 connected cars: area fusion's load; "
+            "never trained on)."
+        ),
     ] = "multi-lane",
-    vehicles: Annotated[int, typer.Option(help="Connected vehicles, 2-5.")] = 3,
+    vehicles: Annotated[
+        int, typer.Option(help="Connected vehicles, 2-5; on the corridor 2-200 (meant for 10-100).")
+    ] = 3,
     frames: Annotated[int, typer.Option(help="Captures per vehicle (at --rate-hz).")] = 10,
     lidar: Annotated[
         str, typer.Option(help="vlp16 (16 beams, paper) | hdl64 (64 beams, KITTI).")
@@ -139,7 +146,11 @@ def inspect(
         int | None, typer.Option(help="Hits for an object to count as seen.")
     ] = None,
     extent: Annotated[
-        float, typer.Option(help="Half-width of the picture around the vehicles (m).")
+        float,
+        typer.Option(
+            help="Half-width of the picture around the vehicles (m); with over 10 vehicles, "
+            "the margin around the fleet (at most 30 m across the road), in panels along x."
+        ),
     ] = 70.0,
 ) -> None:
     """Summarise a frame directory and draw a bird's-eye view of one capture."""

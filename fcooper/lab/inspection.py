@@ -6,6 +6,8 @@ as seen by a vehicle when at least ``min_points`` of that vehicle's LiDAR return
 
 from __future__ import annotations
 
+import re
+from collections.abc import Iterable
 from dataclasses import dataclass
 
 import numpy as np
@@ -16,6 +18,7 @@ __all__ = [
     "DEFAULT_MIN_POINTS",
     "SceneSummary",
     "VehicleSummary",
+    "natural_order",
     "summarize",
     "visibility_text",
 ]
@@ -23,6 +26,16 @@ __all__ = [
 # Five returns is about the least a detector can place a car box on (a VLP-16 car at 40 m gets
 # 5-15); the same threshold is the default min_points of the evaluation protocol.
 DEFAULT_MIN_POINTS = 5
+
+
+def natural_order(vehicle_ids: Iterable[str]) -> list[str]:
+    """``vehicle_ids`` sorted with digit runs as numbers: ``car2`` before ``car10`` (a
+    corridor's fleet), the same order as plain sorting for ``car0`` .. ``car9``."""
+
+    def key(vid: str) -> list[tuple[int, int | str]]:
+        return [(0, int(t)) if t.isdigit() else (1, t) for t in re.split(r"(\d+)", vid) if t]
+
+    return sorted(vehicle_ids, key=key)
 
 
 @dataclass(frozen=True)
@@ -87,7 +100,7 @@ def summarize(source: FrameSource, min_points: int = DEFAULT_MIN_POINTS) -> Scen
                     seen_ids[vid].add(label.id)
                     seen_pairs[vid] += 1
     vehicles = []
-    for vid in source.vehicle_ids:
+    for vid in natural_order(source.vehicle_ids):
         counts = np.array([len(source.read(vid, i).points) for i in source.indices(vid)] or [0])
         vehicles.append(
             VehicleSummary(

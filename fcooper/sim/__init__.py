@@ -1,4 +1,5 @@
-"""The multi-vehicle LiDAR simulator: the paper's three scenarios (§4.2) rendered by Embree.
+"""The multi-vehicle LiDAR simulator: the paper's three scenarios (§4.2) rendered by Embree,
+and a corridor of dozens of connected cars (the load of area fusion; no dataset trains on it).
 
 High level (what ``fcooper simulate`` calls)::
 
@@ -18,12 +19,20 @@ returns on the object and leaves out vehicles with none. Seeds of the splits: :m
 
 Modules, top down: ``config`` (what to simulate), ``simulate`` (the run loop), ``scenarios``
 (config -> scenario), ``scenario`` (a scene over time), ``roads`` and ``parking`` (the paper's
-scenes), ``streets`` (layout helpers), ``traffic`` (moving and parked vehicles), ``vehicles``
-and ``meshes`` (shapes), ``scenery`` (unlabelled props), ``world`` (a scene at one instant),
-``lidar`` (sensor models), ``scan`` and ``raycast`` (Embree ray casting), ``splits`` (seeds).
+scenes), ``corridor`` (the many-vehicle street), ``streets`` (layout helpers), ``traffic``
+(moving and parked vehicles), ``vehicles`` and ``meshes`` (shapes), ``scenery`` (unlabelled
+props), ``world`` (a scene at one instant), ``lidar`` (sensor models), ``scan`` and ``raycast``
+(Embree ray casting), ``splits`` (seeds).
 """
 
-from fcooper.sim.config import LIDARS, SCENARIOS, SIM_VERSION, SimConfig
+from fcooper.sim.config import (
+    ALL_SCENARIOS,
+    EXTRA_SCENARIOS,
+    LIDARS,
+    SCENARIOS,
+    SIM_VERSION,
+    SimConfig,
+)
 from fcooper.sim.lidar import HDL64, VLP16, LidarModel, lidar_model
 from fcooper.sim.raycast import RayCaster
 from fcooper.sim.scan import Scan, scan
@@ -35,6 +44,8 @@ from fcooper.sim.vehicles import VEHICLE_CLASSES, VehicleShape, sample_vehicle
 from fcooper.sim.world import Layer, World, WorldObject, place_vehicle
 
 __all__ = [
+    "ALL_SCENARIOS",
+    "EXTRA_SCENARIOS",
     "HDL64",
     "LABEL_RADIUS_M",
     "LIDARS",

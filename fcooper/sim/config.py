@@ -12,14 +12,33 @@ from dataclasses import dataclass
 
 from fcooper.errors import ConfigError
 
-__all__ = ["LIDARS", "MAX_VEHICLES", "MIN_VEHICLES", "SCENARIOS", "SIM_VERSION", "SimConfig"]
+__all__ = [
+    "ALL_SCENARIOS",
+    "EXTRA_SCENARIOS",
+    "LIDARS",
+    "MAX_CORRIDOR_VEHICLES",
+    "MAX_VEHICLES",
+    "MIN_VEHICLES",
+    "SCENARIOS",
+    "SIM_VERSION",
+    "SimConfig",
+]
 
-#: The paper's three test scenarios (§4.2), in the order their layouts are documented.
+#: The paper's three test scenarios (§4.2), in the order their layouts are documented: the
+#: scenarios of the train/val/test splits (:mod:`fcooper.lab.datasets`).
 SCENARIOS: tuple[str, ...] = ("multi-lane", "intersection", "parking-lot")
+#: Scenarios beyond the paper's, in no split: the corridor, a long street with dozens of
+#: connected cars (:mod:`fcooper.sim.corridor`), is the load scenario of area fusion.
+EXTRA_SCENARIOS: tuple[str, ...] = ("corridor",)
+#: Every scenario :class:`SimConfig` accepts. Appending keeps the index of each scenario (its
+#: layout stream, :mod:`fcooper.sim.scenarios`) and so every scene written before.
+ALL_SCENARIOS: tuple[str, ...] = SCENARIOS + EXTRA_SCENARIOS
 #: Sensor models: the paper's cars carry a Velodyne VLP-16, KITTI's an HDL-64E (§4.1).
 LIDARS: tuple[str, ...] = ("vlp16", "hdl64")
 MIN_VEHICLES = 2
-MAX_VEHICLES = 5
+MAX_VEHICLES = 5  # the paper's scenarios
+#: The corridor's limit; it is meant for 10-100 connected cars.
+MAX_CORRIDOR_VEHICLES = 200
 #: The simulator's generation: raised whenever the scene a configuration produces changes (new
 #: props, materials, return model, ...). Caches of simulated scenes key on it, so a newer
 #: simulator never trains or evaluates on scenes an older one wrote.
@@ -28,8 +47,9 @@ MAX_VEHICLES = 5
 SIM_VERSION = 3
 
 
-def _check_int(name: str, value: object, low: int, high: int | None) -> None:
+def _check_int(name: str, value: object, low: int, high: int | None, where: str = "") -> None:
     allowed = f"an integer in {low}..{high}" if high is not None else f"an integer >= {low}"
+    allowed += where
     if not isinstance(value, int) or isinstance(value, bool):
         raise ConfigError(f"{name} must be {allowed}, got {value!r}")
     if value < low or (high is not None and value > high):
@@ -48,8 +68,9 @@ def _check_float(name: str, value: object, *, positive: bool) -> None:
 class SimConfig:
     """One simulated scene.
 
-    scenario:       one of :data:`SCENARIOS`.
-    vehicles:       connected vehicles, ``car0`` .. ``car{n-1}`` (2..5).
+    scenario:       one of :data:`ALL_SCENARIOS`.
+    vehicles:       connected vehicles, ``car0`` .. ``car{n-1}``: 2..5, on the corridor 2..200
+                    (meant for 10-100).
     frames:         captures per vehicle; capture ``k`` is at ``t = k / rate_hz`` seconds.
     lidar:          one of :data:`LIDARS`.
     seed:           layout and noise seed (>= 0); see :mod:`fcooper.sim.splits` for the splits.
@@ -68,13 +89,17 @@ class SimConfig:
     pose_noise_deg: float = 0.0
 
     def __post_init__(self) -> None:
-        if self.scenario not in SCENARIOS:
+        if self.scenario not in ALL_SCENARIOS:
             raise ConfigError(
-                f"scenario must be one of {', '.join(SCENARIOS)}, got {self.scenario!r}"
+                f"scenario must be one of {', '.join(ALL_SCENARIOS)}, got {self.scenario!r}"
             )
         if self.lidar not in LIDARS:
             raise ConfigError(f"lidar must be one of {', '.join(LIDARS)}, got {self.lidar!r}")
-        _check_int("vehicles", self.vehicles, MIN_VEHICLES, MAX_VEHICLES)
+        corridor = self.scenario == "corridor"
+        most, where = (
+            (MAX_CORRIDOR_VEHICLES, " on the corridor") if corridor else (MAX_VEHICLES, "")
+        )
+        _check_int("vehicles", self.vehicles, MIN_VEHICLES, most, where)
         _check_int("frames", self.frames, 1, None)
         _check_int("seed", self.seed, 0, None)
         _check_float("rate_hz", self.rate_hz, positive=True)

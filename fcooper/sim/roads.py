@@ -26,58 +26,40 @@ default 10 s the fleet stays within about 80 m; much longer runs drive it apart.
 
 from __future__ import annotations
 
-import dataclasses
-
 import numpy as np
 
 from fcooper.sim.config import SimConfig
-from fcooper.sim.scenario import DEFAULT_RADIUS_M, LABEL_RADIUS_M, Scenario
+from fcooper.sim.scenario import DEFAULT_RADIUS_M, Scenario
 from fcooper.sim.scenery import (
-    KERB_HEIGHT_M,
     Prop,
     bollard,
-    bush,
     cyclist,
     ground,
     pedestrian,
     sign,
     slab,
     traffic_light,
-    wall,
 )
 from fcooper.sim.streets import (
     Bank,
     Fleet,
     Line,
     Member,
+    divider,
     frontage,
-    id_source,
-    lane_span,
+    lane_traffic,
     rails,
     sidewalk,
     street_clutter,
     verge,
 )
-from fcooper.sim.traffic import Lane, Track, fill_lane
+from fcooper.sim.traffic import Lane
 
 __all__ = ["intersection", "multi_lane"]
 
 LANE_W = 3.5
 _ROAD_MIX = {"car": 0.75, "van": 0.12, "truck": 0.13}
 _CITY_MIX = {"car": 0.82, "van": 0.12, "truck": 0.06}
-
-
-def _traffic(
-    lanes: list[Lane], fleet: Fleet, rng: np.random.Generator, mix: dict[str, float]
-) -> list[Track]:
-    """Connected tracks (fleet order) followed by the generated traffic of every lane."""
-    ids = id_source()
-    tracks: list[Track] = []
-    for lane in lanes:
-        span = lane_span(lane, fleet, LABEL_RADIUS_M)
-        tracks += fill_lane(lane, span, rng, ids, mix, (8.0, 35.0), fleet.fixed_in(lane))
-    order = {m.id: k for k, m in enumerate(fleet.members)}
-    return sorted(tracks, key=lambda t: (order.get(t.id, len(order)), t.id))
 
 
 def _right_of(heading: float, offset: float) -> tuple[float, float]:
@@ -101,35 +83,16 @@ def multi_lane(config: SimConfig, rng: np.random.Generator) -> Scenario:
         for i, vid in enumerate(config.vehicle_ids)
     )
     fleet = Fleet(members, config.duration_s)
-    tracks = _traffic(lanes, fleet, rng, _ROAD_MIX)
+    tracks = lane_traffic(lanes, fleet, rng, _ROAD_MIX)
 
     x0, x1, _, _ = fleet.extent(DEFAULT_RADIUS_M)
     x0, x1 = x0 - 50.0, x1 + 50.0
     edge = median / 2 + n_lanes * LANE_W + float(rng.uniform(1.0, 2.5))  # kerb face
     props: list[Prop] = [ground(x0, x1, -edge, edge)]
-    props += _median(rng, Line((x0, 0.0), 0.0, x1 - x0, 1.0), median)
+    props += divider(rng, Line((x0, 0.0), 0.0, x1 - x0, 1.0), median)
     for side in (-1.0, 1.0):
         props += _roadside(rng, Line((x0, 0.0), 0.0, x1 - x0, side), edge)
     return Scenario("multi-lane", config.seed, tuple(props), tuple(tracks), config.vehicle_ids)
-
-
-def _median(rng: np.random.Generator, line: Line, width: float) -> list[Prop]:
-    """What separates the two directions: a 0.9 m concrete barrier (35 %), a guard rail facing
-    each way (35 %), or a kerbed median strip (with bushes where it is 2 m or wider)."""
-    p, q = line.along(0.0, line.length, 0.0)
-    draw = rng.random()
-    if draw < 0.35:
-        return [wall(p, q, 0.9, thickness=0.3)]
-    spacing = float(rng.uniform(2.0, 4.0))
-    if draw < 0.7:
-        south, north = dataclasses.replace(line, side=-1.0), dataclasses.replace(line, side=1.0)
-        return rails(south, 0.1, spacing) + rails(north, 0.1, spacing)
-    props = sidewalk(dataclasses.replace(line, side=-1.0), -(width / 2 - 0.1), width / 2 - 0.1)
-    s = float(rng.uniform(0.0, 10.0))
-    while width >= 2.0 and s < line.length:
-        props.append(bush(*line.point(s, 0.0), rng, KERB_HEIGHT_M, max_width=width - 0.4))
-        s += float(rng.uniform(4.0, 20.0))
-    return props
 
 
 def _roadside(rng: np.random.Generator, line: Line, edge: float) -> list[Prop]:
@@ -182,7 +145,7 @@ def intersection(config: SimConfig, rng: np.random.Generator) -> Scenario:
         members.append(Member(vid, Fleet.car(rng), arms[arm][k], float(s0)))
     fleet = Fleet(tuple(members), config.duration_s)
     lanes = [lane for arm_lanes in arms for lane in arm_lanes]
-    tracks = _traffic(lanes, fleet, rng, _CITY_MIX)
+    tracks = lane_traffic(lanes, fleet, rng, _CITY_MIX)
 
     x0, x1, y0, y1 = fleet.extent(DEFAULT_RADIUS_M)
     reach = max(abs(x0), abs(x1), abs(y0), abs(y1))

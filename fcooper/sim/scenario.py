@@ -43,7 +43,7 @@ log = logging.getLogger(__name__)
 class Scenario:
     """A scene: ``props`` never move; ``tracks`` are the labelled objects (connected first).
 
-    name:      scenario name (one of :data:`fcooper.sim.config.SCENARIOS`).
+    name:      scenario name (one of :data:`fcooper.sim.config.ALL_SCENARIOS`).
     connected: ids of the connected vehicles (``car0``, ...), each also a track id.
 
     Not thread-safe: ``world_at`` keeps small caches.

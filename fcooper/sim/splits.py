@@ -9,7 +9,10 @@ split      seeds             scenes
 =========  ================  =======
 
 A scene is ``(scenario, seed)``: every scenario uses the same seed ranges, and a seed decides
-the layout, the traffic and the noise (:mod:`fcooper.sim.simulate`). The gap between the ranges
+the layout, the traffic and the noise (:mod:`fcooper.sim.simulate`). The datasets of the
+splits hold the paper's scenarios (:data:`~fcooper.sim.config.SCENARIOS`) only, so nothing
+trains on a corridor; a corridor's seed is in a split by the same ranges (seed 20000: a test
+scene). The gap between the ranges
 leaves room to grow ``val`` without touching ``test``. The test split is fixed: never change
 these numbers once results have been reported on it.
 """

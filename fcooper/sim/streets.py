@@ -1,5 +1,5 @@
 """Layout helpers shared by the scenarios: building frontages, sidewalks, verges and their
-clutter, traffic spans, ids.
+clutter, medians, lane traffic and its spans, ids.
 
 All positions are world frame (x east, y north), metres; headings are radians from +x. A
 roadside is laid out along a :class:`Line` (a road's centre line, one side of it): offsets
@@ -10,6 +10,7 @@ so no prop reaches into a lane.
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
@@ -17,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from fcooper.sim.scenario import LABEL_RADIUS_M
 from fcooper.sim.scenery import (
     KERB_HEIGHT_M,
     Prop,
@@ -33,9 +35,10 @@ from fcooper.sim.scenery import (
     sign,
     slab,
     tree,
+    wall,
     waste_bin,
 )
-from fcooper.sim.traffic import Lane
+from fcooper.sim.traffic import Lane, Track, fill_lane
 from fcooper.sim.vehicles import VehicleShape, sample_vehicle
 
 __all__ = [
@@ -43,9 +46,11 @@ __all__ = [
     "Fleet",
     "Line",
     "Member",
+    "divider",
     "frontage",
     "id_source",
     "lane_span",
+    "lane_traffic",
     "pieces",
     "rails",
     "sidewalk",
@@ -119,6 +124,27 @@ def lane_span(lane: Lane, fleet: Fleet, reach: float) -> tuple[float, float]:
     return lo, hi
 
 
+def lane_traffic(
+    lanes: list[Lane],
+    fleet: Fleet,
+    rng: np.random.Generator,
+    mix: dict[str, float],
+    ids: Iterator[str] | None = None,
+) -> list[Track]:
+    """Connected tracks (fleet order) followed by the generated traffic of every lane: ``mix``
+    (class -> probability), 8-35 m bumper to bumper, over the stretch of each lane that comes
+    within :data:`~fcooper.sim.scenario.LABEL_RADIUS_M` of the fleet. ``ids`` names the
+    generated vehicles (default: a fresh :func:`id_source`; pass one to share it with other
+    labelled objects)."""
+    ids = id_source() if ids is None else ids
+    tracks: list[Track] = []
+    for lane in lanes:
+        span = lane_span(lane, fleet, LABEL_RADIUS_M)
+        tracks += fill_lane(lane, span, rng, ids, mix, (8.0, 35.0), fleet.fixed_in(lane))
+    order = {m.id: k for k, m in enumerate(fleet.members)}
+    return sorted(tracks, key=lambda t: (order.get(t.id, len(order)), t.id))
+
+
 def _along(start: Sequence[float], heading: float, s: float, offset: float) -> tuple[float, float]:
     """The point ``s`` m along ``heading`` from ``start`` and ``offset`` m to its left."""
     c, n = np.cos(heading), np.sin(heading)
@@ -134,17 +160,24 @@ def frontage(
     height: tuple[float, float] = (5.0, 20.0),
     gap: tuple[float, float] = (3.0, 15.0),
     bank: Bank | None = None,
+    within: bool = False,
 ) -> list[Prop]:
     """A row of buildings along a line, their near faces ``setback`` m to its left.
 
     The line runs ``length`` m from ``start`` along ``heading``; pass a negative ``setback``
     for the right-hand side. Buildings are 10-40 m long, 10-22 m deep, ``height`` m tall.
     With ``bank`` (a verge along the same line), each stands on the verge's flat ground,
-    its base 0.1 m below the lowest point there.
+    its base 0.1 m below the lowest point there. With ``within``, the row ends at the line's
+    end (the last building is cut short, or left out under 3 m): one stretch of a street whose
+    next stretch has other buildings.
     """
     props, s = [], float(rng.uniform(0.0, gap[1]))
     while s < length:
         size = float(rng.uniform(10.0, 40.0))
+        if within:
+            if length - s < 3.0:
+                break
+            size = min(size, length - s)
         depth = float(rng.uniform(10.0, 22.0))
         offset = setback + np.sign(setback) * depth / 2
         x, y = _along(start, heading, s + size / 2, float(offset))
@@ -274,6 +307,26 @@ def rails(line: Line, d: float, spacing: float, z: float = 0.0) -> list[Prop]:
         props.append(
             guard_rail(p, q, spacing, z) if line.side > 0 else guard_rail(q, p, spacing, z)
         )
+    return props
+
+
+def divider(rng: np.random.Generator, line: Line, width: float) -> list[Prop]:
+    """What separates the two directions of a road along its centre ``line`` (``width`` m
+    wide): a 0.9 m concrete barrier (35 %), a guard rail facing each way (35 %), or a kerbed
+    median strip (with bushes where it is 2 m or wider)."""
+    p, q = line.along(0.0, line.length, 0.0)
+    draw = rng.random()
+    if draw < 0.35:
+        return [wall(p, q, 0.9, thickness=0.3)]
+    spacing = float(rng.uniform(2.0, 4.0))
+    if draw < 0.7:
+        south, north = dataclasses.replace(line, side=-1.0), dataclasses.replace(line, side=1.0)
+        return rails(south, 0.1, spacing) + rails(north, 0.1, spacing)
+    props = sidewalk(dataclasses.replace(line, side=-1.0), -(width / 2 - 0.1), width / 2 - 0.1)
+    s = float(rng.uniform(0.0, 10.0))
+    while width >= 2.0 and s < line.length:
+        props.append(bush(*line.point(s, 0.0), rng, KERB_HEIGHT_M, max_width=width - 0.4))
+        s += float(rng.uniform(4.0, 20.0))
     return props
 
 
