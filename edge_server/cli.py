@@ -42,7 +42,13 @@ def _flag(name: str) -> str:
     return "--" + name.replace("_", "-")
 
 
-_METAVARS = {"kinds": "LIST", "compressions": "LIST", "dtypes": "LIST", "pose_gate": "M,DEG"}
+_METAVARS = {
+    "kinds": "LIST",
+    "compressions": "LIST",
+    "dtypes": "LIST",
+    "pose_gate": "M,DEG",
+    "area_origin": "X,Y",
+}
 _TYPES = {int: "INT", float: "FLOAT", Path: "PATH", str: "TEXT"}
 
 

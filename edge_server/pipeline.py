@@ -13,14 +13,18 @@ them, is the body coming in over the network: on a radio link, most of the uplin
    it are queued for a re-fusion;
 4. ``slot_wait``: the request waits (asyncio) for the neighbours expected in its slot
    (:mod:`edge_server.slots`) or the deadline;
-5. ``queue`` + fusion: :func:`fcooper.edge.fuse_and_detect` with the store's latest frames, in
-   the inference pool (:mod:`edge_server.inference`); ``total`` is the request's edge time.
+5. ``queue`` + fusion, in the inference pool (:mod:`edge_server.inference`): with
+   ``fusion = "area"`` (the default) one :func:`fcooper.area.fuse_area` pass over the slot's
+   stored frames answers every upload it took in (:mod:`edge_server.area`); with
+   ``"receiver"`` :func:`fcooper.edge.fuse_and_detect` of this upload with the store's latest
+   frames. ``total`` is the request's edge time.
 
-Re-fusion (a neighbour of the slot came after the receiver was answered): the receiver is
-queued once (a dict keyed by vehicle, so at most ``max_vehicles`` wait), runs on the pool's
-spare thread when no upload waits for a worker, and at most ``max_refusions`` times per frame;
-its stored detections (``GET /v1/vehicles/{id}/detections``) then carry the neighbour, with
-``revision`` counting up.
+Re-fusion (a neighbour of the slot came after the receiver was answered): per receiver, the
+receiver is queued once (a dict keyed by vehicle, so at most ``max_vehicles`` wait), runs on
+the pool's spare thread when no upload waits for a worker, and at most ``max_refusions`` times
+per frame; in area mode the late upload's own pass of the slot brings every earlier vehicle
+the newcomer. Either way its stored detections (``GET /v1/vehicles/{id}/detections``) then
+carry the neighbour, with ``revision`` counting up.
 """
 
 from __future__ import annotations
@@ -40,6 +44,7 @@ import numpy.typing as npt
 import torch
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PublicKey
 
+from edge_server.area import AreaSlots
 from edge_server.auth import Authenticator, Claim
 from edge_server.body import inflated_size
 from edge_server.errors import HeaderError, SaturatedError
@@ -51,6 +56,7 @@ from edge_server.schemas import FrameResult, Mode, SkippedNeighbour
 from edge_server.settings import EdgeSettings
 from edge_server.slots import SlotBoard, fusable, missing_neighbours
 from edge_server.store import StoredFrame, VehicleStore
+from fcooper.area import Area, AreaAnswer, AreaResult
 from fcooper.codec import (
     WireFrame,
     decode,
@@ -99,8 +105,13 @@ def _rounded(values: npt.NDArray[np.floating] | torch.Tensor) -> list[Any]:
     return rounded
 
 
+def area_of(settings: EdgeSettings) -> Area:
+    return Area(settings.area_origin, float(np.radians(settings.area_yaw)))
+
+
 def _result(frame: WireFrame, result: EdgeResult, seconds: dict[str, float]) -> FrameResult:
     det = result.detections
+    seen_by = [list(s) for s in result.seen_by] if isinstance(result, AreaAnswer) else None
     return FrameResult(
         vehicle_id=frame.vehicle_id,
         seq=frame.seq,
@@ -112,6 +123,7 @@ def _result(frame: WireFrame, result: EdgeResult, seconds: dict[str, float]) -> 
         fused=list(result.fused),
         skipped=[SkippedNeighbour(**vars(s)) for s in result.skipped],
         times_ms={stage: round(s * 1e3, 3) for stage, s in seconds.items()},
+        seen_by=seen_by,
     )
 
 
@@ -139,6 +151,17 @@ class FramePipeline:
         self.board = SlotBoard()
         self._decoder = ThreadPoolExecutor(settings.decode_workers, "fcooper-decode")
         self.in_flight = 0
+        self.area: AreaSlots | None = None
+        if settings.fusion == "area":
+            self.area = AreaSlots(
+                model.loaded.detector,
+                area_of(settings),
+                self.fusion,
+                model.model_id,
+                pool.run,
+                lambda: [e.frame for e in store.all()],
+                self._stored_area,
+            )
 
     def close(self) -> None:
         self._decoder.shutdown(wait=True, cancel_futures=True)
@@ -153,7 +176,8 @@ class FramePipeline:
         if self.in_flight >= self.settings.max_in_flight:
             raise SaturatedError(f"{self.in_flight} requests in flight", 1.0)
         self.pool.check()
-        self.pool.check_backlog(self.in_flight)  # each admitted request will need a fusion
+        # Per receiver each admitted request will need a fusion; per area, each slot's job.
+        self.pool.check_backlog(self.in_flight if self.area is None else self.area.backlog)
         self.rate.check(claim.vehicle_id)
         self.in_flight += 1
         try:
@@ -184,19 +208,25 @@ class FramePipeline:
         self.store.put(frame, len(upload.body))
         self._count_frame(frame, upload)
         await self.board.arrived()
-        for entry in self.store.all():  # the earlier vehicles of this slot that missed it
-            if entry.vehicle_id != frame.vehicle_id and self._missed(entry, [frame]):
-                self._queue_refusion(entry.vehicle_id)
+        if self.area is None:
+            for entry in self.store.all():  # the earlier vehicles of this slot that missed it
+                if entry.vehicle_id != frame.vehicle_id and self._missed(entry, [frame]):
+                    self._queue_refusion(entry.vehicle_id)
         start = time.perf_counter()
         await self._wait_for_slot(frame)
         seconds["slot_wait"] = time.perf_counter() - start
-        result, seconds["queue"] = await self.pool.run(self._fusion_job(frame))
-        seconds.update(result.times)
+        result: EdgeResult
+        if self.area is not None:
+            result, slot, seconds["queue"] = await self.area.answer(frame)
+            seconds.update(slot.times)  # the slot's pass: every upload in it shares the stages
+        else:
+            result, seconds["queue"] = await self.pool.run(self._fusion_job(frame))
+            seconds.update(result.times)
         seconds["total"] = time.perf_counter() - upload.started
         answer = _result(frame, result, seconds)
         self._count_result(result, seconds)
         self.metrics.recent.record(answer, len(upload.body), frame.kind)
-        if self.store.set_detections(frame.vehicle_id, answer):
+        if self.area is None and self.store.set_detections(frame.vehicle_id, answer):
             self._refresh(frame.vehicle_id)  # a neighbour came while this one was queued
         return answer
 
@@ -247,6 +277,13 @@ class FramePipeline:
             self.fusion,
             model=self.model.model_id,
         )
+
+    def _stored_area(self, result: AreaResult, frames: list[WireFrame]) -> None:
+        """A slot's pass is done: every vehicle in it gets its answer as latest detections
+        (the store keeps it only while the vehicle's stored frame is the one answered)."""
+        for frame in frames:
+            answer = _result(frame, result.answers[frame.vehicle_id], result.times)
+            self.store.set_detections(frame.vehicle_id, answer)
 
     # -- re-fusion -------------------------------------------------------------------------
 

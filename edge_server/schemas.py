@@ -53,7 +53,13 @@ class FrameResult(BaseModel):
     times_ms: dict[str, float] = Field(
         description="Milliseconds per stage that ran: receive (the body, from the request's "
         "start), decode, slot_wait, queue, fuse, middle, rpn, nms, refine (voxelize, vfe for "
-        "raw fusion), total (from the request's start, receive included)."
+        "raw fusion), total (from the request's start, receive included). Area fusion: the "
+        "slot's pass, shared by its uploads: place, fuse, middle, rpn, nms, refine, shift, "
+        "dedup, answer."
+    )
+    seen_by: list[list[str]] | None = Field(
+        default=None,
+        description="Area fusion: per box, the uploads with features under it (None per receiver).",
     )
 
 

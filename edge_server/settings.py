@@ -80,6 +80,17 @@ class EdgeSettings(BaseSettings):
     max_refusions: int = Field(
         default=2, ge=0, description="Re-fusions of a frame for its slot's late neighbours."
     )
+    fusion: Literal["area", "receiver"] = Field(
+        default="area",
+        description="area: one pass per capture slot over the area its vehicles cover; "
+        "receiver: one pass per upload in the uploader's frame (docs/edge.md).",
+    )
+    area_origin: Annotated[tuple[float, float], NoDecode] = Field(
+        default=(0.0, 0.0), description="'X,Y': the area frame's origin in the world (m)."
+    )
+    area_yaw: float = Field(
+        default=0.0, description="The area frame's x axis in the world (deg): the main road."
+    )
     ttl: PositiveFloat = Field(default=3.0, description="Forget a vehicle silent this long (s).")
     max_vehicles: PositiveInt = Field(default=64, description="Vehicles stored at once.")
     max_store_bytes: PositiveInt = Field(default=256 * _MiB, description="Decoded bytes stored.")
@@ -123,6 +134,11 @@ class EdgeSettings(BaseSettings):
     @field_validator("kinds", "compressions", "dtypes", mode="before")
     @classmethod
     def _lists(cls, value: Any) -> Any:
+        return _split(value)
+
+    @field_validator("area_origin", mode="before")
+    @classmethod
+    def _origin(cls, value: Any) -> Any:
         return _split(value)
 
     @field_validator("pose_gate", mode="before")

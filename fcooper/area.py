@@ -38,7 +38,9 @@ grid or channel count raises :class:`ModelMismatchError` as it would per receive
 
 from __future__ import annotations
 
+import copy
 import math
+import threading
 import weakref
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
@@ -63,6 +65,7 @@ from fcooper.edge import (
 from fcooper.errors import ConfigError
 from fcooper.geometry import bev_iou, invert, pose_to_matrix, transform_boxes, transform_points
 from fcooper.model import Detections, Detector, VoxelFeatures
+from fcooper.model.anchors import make_anchors
 from fcooper.model.nms import nms_vote
 from fcooper.model.refine import GRID_ALONG, GRID_STEP
 from fcooper.model.rpn import RPN_STRIDE
@@ -103,6 +106,12 @@ class Area:
     margin_cells: cells of each tile shared with its neighbours; None: the RPN's receptive
              radius plus the refiner's reach (:func:`receptive_radius`), the exact choice.
              With one tile over the data: cells of padding around it (None: 0).
+    tol:     VFF's boundary tolerance (m) when uploads are moved into a tile. 0: every voxel
+             goes to the one cell its centre falls in, and the boxes are moved back by the
+             features' mean offset (:func:`_shifted`). The paper's 0.1 m, meant for a sender
+             joining a receiver's own grid, copies 40 % of the voxels into a neighbour when
+             every upload is moved: single-vehicle AP@0.7 near fell 94.6 -> 77.3 (HDL-64E,
+             test scenes, grid half a voxel off; 94.6 -> 93.8 at tol 0, docs/edge.md).
     """
 
     origin: tuple[float, float] = (0.0, 0.0)
@@ -111,6 +120,7 @@ class Area:
     extent: tuple[float, float, float, float] | None = None
     tile_cells: tuple[int, int] | None = None
     margin_cells: int | None = None
+    tol: float = 0.0
 
     def __post_init__(self) -> None:
         values = (
@@ -129,6 +139,8 @@ class Area:
             )
         if self.margin_cells is not None and self.margin_cells < 0:
             raise ConfigError(f"area margin_cells must be >= 0, got {self.margin_cells}")
+        if not (math.isfinite(self.tol) and self.tol >= 0):
+            raise ConfigError(f"area tol must be finite and >= 0, got {self.tol}")
 
     def matrix(self, z: float) -> Matrix:
         """``T_world_area`` (4, 4), level, with its origin at height ``z``."""
@@ -188,6 +200,8 @@ def receptive_radius(detector: Detector) -> int:
     return radius + reach
 
 
+_TILE_SIZES = 32  # tile sizes kept per detector (each holds its grid's anchors)
+_TILE_LOCK = threading.Lock()
 _TILE_DETECTORS: weakref.WeakKeyDictionary[Detector, dict[tuple[int, int], Detector]] = (
     weakref.WeakKeyDictionary()
 )
@@ -201,8 +215,19 @@ def tile_detector(detector: Detector, cells: tuple[int, int]) -> Detector:
     nx, ny, _ = cfg.grid.grid_size
     if cells == (nx, ny):
         return detector
+    with _TILE_LOCK:  # inference workers share the cache
+        return _tile_detector(detector, cells)
+
+
+def _tile_detector(detector: Detector, cells: tuple[int, int]) -> Detector:
+    cfg = detector.config
+    nx, ny, _ = cfg.grid.grid_size
     cache = _TILE_DETECTORS.setdefault(detector, {})
-    if cells not in cache:
+    if cells in cache:
+        cache[cells] = cache.pop(cells)  # most recently used last
+    else:
+        while len(cache) >= _TILE_SIZES:
+            cache.pop(next(iter(cache)))
         vx, vy, _ = cfg.grid.voxel_size
         half_x, half_y = cells[0] * vx / 2, cells[1] * vy / 2
         grid = VoxelGrid(
@@ -211,16 +236,15 @@ def tile_detector(detector: Detector, cells: tuple[int, int]) -> Detector:
             cfg.grid.voxel_size,
         )
         scale = cells[0] * cells[1] / (nx * ny)
-        tile = Detector(
-            replace(cfg, grid=grid, max_detections=math.ceil(cfg.max_detections * scale))
-        )
-        tile.vfe, tile.middle, tile.rpn, tile.refiner = (
-            detector.vfe,
-            detector.middle,
-            detector.rpn,
-            detector.refiner,
-        )
-        cache[cells] = tile.to(detector.device).eval()
+        # A shallow copy with its own module, parameter and buffer tables: the trained modules
+        # are shared, nothing is initialised (no draw from torch's global generator).
+        tile = copy.copy(detector)
+        tile._modules = dict(detector._modules)
+        tile._parameters = dict(detector._parameters)
+        tile._buffers = dict(detector._buffers)
+        tile.config = replace(cfg, grid=grid, max_detections=math.ceil(cfg.max_detections * scale))
+        tile.anchors = make_anchors(tile.config).to(detector.device)
+        cache[cells] = tile
     return cache[cells]
 
 
@@ -369,6 +393,48 @@ def _subset(frame: WireFrame, index: npt.NDArray[np.int64]) -> object:
     return fusion_input(payload)  # a BEV map is warped cell by cell: the tile picks its cells
 
 
+def _offsets(
+    elements: Sequence[tuple[npt.NDArray[np.float64], Matrix]], grid: VoxelGrid
+) -> torch.Tensor:
+    """Where the moved features truly lie against the cells they were put in: ``(3, ny, nx)``
+    the summed x, y offsets (m, tile frame) and the count per cell of ``grid``, over every
+    upload's elements ``(E, 3)`` (its LiDAR frame) with their ``T_tile_s``. A voxel or cell
+    lands in the cell its moved centre falls in, up to half a cell from where it was seen."""
+    nx, ny, _ = grid.grid_size
+    lo = np.array(grid.range_min[:2])
+    size = np.array(grid.voxel_size[:2])
+    sums = np.zeros((3, ny * nx))
+    for positions, T in elements:
+        xy = transform_points(positions, T)[:, :2]
+        cells = np.floor((xy - lo) / size).astype(np.int64)
+        ok = (cells[:, 0] >= 0) & (cells[:, 0] < nx) & (cells[:, 1] >= 0) & (cells[:, 1] < ny)
+        delta = xy[ok] - (lo + (cells[ok] + 0.5) * size)
+        flat = cells[ok, 1] * nx + cells[ok, 0]
+        for axis in range(2):
+            np.add.at(sums[axis], flat, delta[:, axis])
+        np.add.at(sums[2], flat, 1.0)
+    return torch.from_numpy(sums.reshape(3, ny, nx))
+
+
+def _shifted(boxes: Matrix, offsets: torch.Tensor, grid: VoxelGrid) -> Matrix:
+    """``boxes (M, 7)`` (tile frame) moved by the mean offset of the features under each
+    footprint (:func:`_offsets`): the detector placed them on features that sit, on average,
+    that far from where they were seen."""
+    if not len(boxes):
+        return boxes
+    nx, ny, _ = grid.grid_size
+    samples = _footprint_samples(boxes)  # (M, P, 2)
+    cells = _cells(samples.reshape(-1, 2), grid)
+    ok = (cells[:, 0] >= 0) & (cells[:, 0] < nx) & (cells[:, 1] >= 0) & (cells[:, 1] < ny)
+    flat = offsets.numpy().reshape(3, -1)
+    picked = np.zeros((3, len(cells)))
+    picked[:, ok] = flat[:, cells[ok, 1] * nx + cells[ok, 0]]
+    picked = picked.reshape(3, *samples.shape[:2]).sum(axis=2)  # (3, M)
+    moved = boxes.copy()
+    moved[:, :2] += (picked[:2] / np.maximum(picked[2], 1.0)).T
+    return moved
+
+
 def _empty_input(detector: Detector, kind: str) -> object:
     """A tile's own contribution: nothing (features are >= 0, so 0 is "missing")."""
     cfg = detector.config
@@ -382,7 +448,7 @@ def _empty_input(detector: Detector, kind: str) -> object:
 
 
 def _keep_mask(
-    boxes: Matrix, key: TileKey, lattice: _Lattice, ran: set[TileKey]
+    boxes: Matrix, key: TileKey, lattice: _Lattice, ran: frozenset[TileKey]
 ) -> tuple[npt.NDArray[np.bool_], npt.NDArray[np.bool_]]:
     """Which boxes (tile frame) the tile keeps: those centred in its core, unbounded on each
     side whose neighbour did not run (a refined box may lie past the grid's edge, as per
@@ -578,6 +644,72 @@ def fuse_area(
     )
 
 
+@dataclass(frozen=True)
+class _Plan:
+    """One tile to run: its lattice and key there, the uploads' elements in it (upload index,
+    element indices), the keys of the tiles that run beside it on that lattice, and its name
+    in :attr:`AreaResult.tiles` (the lattice key; ``(cluster, 0)`` for crops)."""
+
+    lattice: _Lattice
+    key: TileKey
+    members: list[tuple[int, npt.NDArray[np.int64]]]
+    ran: frozenset[TileKey]
+    name: TileKey
+
+
+def _plans(
+    detector: Detector, area: Area, places: Sequence[npt.NDArray[np.floating]]
+) -> list[_Plan]:
+    """The tiles of one pass over the uploads' elements ``places`` (area frame xy, one array
+    per upload): the lattice's tiles that hold data, or one crop per cluster of uploads."""
+    if area.tile_cells is not None:
+        lattice = _lattice(detector, area)
+        bounds = _bounds(area, lattice)
+        members: dict[TileKey, list[tuple[int, npt.NDArray[np.int64]]]] = {}
+        for n, xy in enumerate(places):
+            for key, index in _tile_members(xy, lattice, bounds).items():
+                members.setdefault(key, []).append((n, index))
+        ran = frozenset(members)
+        return [_Plan(lattice, k, members[k], ran, k) for k in sorted(members)]
+    plans = []
+    for c, cluster in enumerate(_clusters(detector, places)):
+        lattice = _crop(detector, area, np.concatenate([places[n] for n in cluster]))
+        inside = [
+            (n, index)
+            for n in cluster
+            for index in _tile_members(places[n], lattice, (0, 0, 0, 0)).values()
+        ]
+        if inside:
+            plans.append(_Plan(lattice, (0, 0), inside, frozenset({(0, 0)}), (c, 0)))
+    return plans
+
+
+def _clusters(detector: Detector, places: Sequence[npt.NDArray[np.floating]]) -> list[list[int]]:
+    """Uploads whose data lie within the receptive radius of each other's (bounding boxes in
+    the area frame), transitively: each cluster is one crop, independent of the others."""
+    gap = receptive_radius(detector) * detector.config.grid.voxel_size[0]
+    boxes = np.array(
+        [np.r_[xy.min(axis=0), xy.max(axis=0)] if len(xy) else np.full(4, np.nan) for xy in places]
+    )
+    near = (boxes[:, None, :2] - gap <= boxes[None, :, 2:]).all(axis=2)
+    near &= (boxes[None, :, :2] - gap <= boxes[:, None, 2:]).all(axis=2)
+    label = list(range(len(places)))
+
+    def root(i: int) -> int:
+        while label[i] != i:
+            label[i] = label[label[i]]
+            i = label[i]
+        return i
+
+    for i, j in zip(*np.nonzero(near), strict=True):
+        label[root(int(i))] = root(int(j))
+    groups: dict[int, list[int]] = {}
+    for i in range(len(places)):
+        if len(places[i]):
+            groups.setdefault(root(i), []).append(i)
+    return list(groups.values())
+
+
 def _pass(
     detector: Detector,
     group: Sequence[WireFrame],
@@ -622,43 +754,47 @@ def _pass(
             transform_points(_positions(f, detector), T)[:, :2]
             for f, T in zip(group, links, strict=True)
         ]
-        bounds: tuple[int, int, int, int] | None = (0, 0, 0, 0)
-        if area.tile_cells is None:
-            lattice = _crop(detector, area, np.concatenate(places))
-        else:
-            lattice = _lattice(detector, area)
-            bounds = _bounds(area, lattice)
-        members: dict[TileKey, list[tuple[int, npt.NDArray[np.int64]]]] = {}
-        shared: dict[str, set[TileKey]] = {}
-        for n, (frame, xy) in enumerate(zip(group, places, strict=True)):
-            tiles = _tile_members(xy, lattice, bounds)
-            shared[frame.vehicle_id] = set(tiles)
-            for key, index in tiles.items():
-                members.setdefault(key, []).append((n, index))
-    ran = set(members)
-    tile_det = tile_detector(detector, lattice.cells)
+        plans = _plans(detector, area, places)
+        shared: dict[str, set[TileKey]] = {f.vehicle_id: set() for f in group}
+        for plan in plans:
+            for n, _ in plan.members:
+                shared[group[n].vehicle_id].add(plan.name)
     boxes: list[Matrix] = []
     scores: list[npt.NDArray[np.float64]] = []
     owner: list[npt.NDArray[np.int64]] = []
     seams: list[npt.NDArray[np.bool_]] = []
-    for t, key in enumerate(sorted(members)):
+    for t, plan in enumerate(plans):
+        lattice, key, members = plan.lattice, plan.key, plan.members
+        tile_det = tile_detector(detector, lattice.cells)
         cx, cy = lattice.centre(key)
         T_area_tile = pose_to_matrix(np.array([cx, cy, 0.0, 0.0, 0.0, 0.0]))
         T_tile_area = invert(T_area_tile)
-        senders = [(_subset(group[n], index), T_tile_area @ links[n]) for n, index in members[key]]
+        senders = [(_subset(group[n], index), T_tile_area @ links[n]) for n, index in members]
         spatial = fuse(
             tile_det,
             kind,
             _empty_input(tile_det, kind),  # type: ignore[arg-type]
             senders,
-            tol=settings.tol,
+            tol=area.tol,
             clock=clock,
             sender_grid=cfg.grid,
         )
-        sensors = torch.tensor(np.array([(T_tile_area @ links[n])[:2, 3] for n, _ in members[key]]))
+        sensors = torch.tensor(np.array([(T_tile_area @ links[n])[:2, 3] for n, _ in members]))
         found = finish(tile_det, spatial, clock, sensors)
         local = found.boxes.double().cpu().numpy()
-        keep, seam = _keep_mask(local, key, lattice, ran)
+        if kind in ("voxel", "spatial"):
+            with clock.stage("shift"):
+                elements = [
+                    (
+                        _positions(group[n], detector)[index if kind == "voxel" else slice(None)],
+                        T_tile_area @ links[n],
+                    )
+                    for n, index in members
+                ]
+                local = _shifted(
+                    local, _offsets(elements, tile_det.config.grid), tile_det.config.grid
+                )
+        keep, seam = _keep_mask(local, key, lattice, plan.ran)
         boxes.append(transform_boxes(local[keep], T_world_area @ T_area_tile))
         scores.append(found.scores.double().cpu().numpy()[keep])
         owner.append(np.full(int(keep.sum()), t))
@@ -670,7 +806,7 @@ def _pass(
             world, world_scores, np.concatenate(owner), np.concatenate(seams), cfg.nms_iou
         )
         order = index[np.argsort(-world_scores[index], kind="stable")]
-    return world[order], world_scores[order], sorted(ran), shared
+    return world[order], world_scores[order], [p.name for p in plans], shared
 
 
 def _answer(

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+from fcooper.area import Area, fuse_area
 from fcooper.codec import WireFrame, decode, encode
 from fcooper.edge import EdgeResult, FusionSettings, fuse_and_detect
 from fcooper.errors import ConfigError
@@ -44,6 +45,9 @@ class CooperativeDetector:
                 where the codec would only cost time.
     model_id:   the ``model`` field of the frames (``LoadedWeights.model_id``; default
                 ``<preset>:offline``), checked by the edge.
+    area:       answer as an area edge does (:func:`fcooper.area.fuse_area` over the
+                receiver's and its neighbours' uploads, its answer taken); None: per receiver
+                (:func:`fcooper.edge.fuse_and_detect`).
     """
 
     def __init__(
@@ -56,6 +60,7 @@ class CooperativeDetector:
         dtype: str = "f32",
         codec: bool = True,
         model_id: str | None = None,
+        area: Area | None = None,
     ) -> None:
         self.detector = detector.eval()
         self.settings = settings or FusionSettings()
@@ -64,6 +69,7 @@ class CooperativeDetector:
         self.dtype = dtype
         self.codec = codec
         self.model_id = model_id or f"{detector.config.name}:offline"
+        self.area = area
 
     def upload(self, frame: Frame, kind: str, *, whole: bool = False) -> WireFrame:
         """What ``frame``'s vehicle uploads for ``kind``, as the edge receives it (decoded);
@@ -99,6 +105,12 @@ class CooperativeDetector:
         kind = _KIND[mode]
         own = self.upload(receiver, kind, whole=True)
         neighbours = [] if mode == "none" else [self.upload(f, kind) for f in others]
+        if self.area is not None:
+            uploads = [own, *neighbours]
+            result = fuse_area(
+                self.detector, uploads, self.area, self.settings, model=self.model_id
+            )
+            return result.answers[own.vehicle_id]
         return fuse_and_detect(self.detector, own, neighbours, self.settings, model=self.model_id)
 
     def detect(self, receiver: Frame, others: Sequence[Frame], mode: str) -> Detections:

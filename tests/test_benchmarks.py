@@ -74,6 +74,7 @@ RUNS_OF = {
     "test_link": ("link",),
     "test_domain": ("domain",),
     "test_realism": ("realism",),
+    "test_area": ("area",),
     "test_train_recipe_smoke": ("recipe",),
 }
 
@@ -103,6 +104,7 @@ class Runs:
             "detector_speed": ("--presets", "lite", "--repeats", "2"),
             "sim_speed": ("--frames", "2", "--vehicles", "2"),
             "link": ("--quick",),
+            "area": (*tiny, "--modes", "none,vff", "--corridor", "10", "--repeats", "1"),
         }
         for name, args in jobs.items():  # in this order: table1 holds a worker from the start
             if name not in wanted:
@@ -292,6 +294,18 @@ def test_realism(runs: Runs) -> None:
     for r in rows:
         assert r["points"] > 0 and 0 < r["band_share"] < 1 and r["clutter_cells"] >= 0
     assert "no frames at" in (results / "realism.md").read_text()
+
+
+@pytest.mark.slow
+def test_area(runs: Runs) -> None:
+    results, out = runs.bench("area")
+    names = {"per receiver", "area", "area 40 deg"}
+    assert {r["mode"] for r in out["accuracy"]} == {"none", "vff"}
+    assert all(names <= set(r) for r in out["accuracy"])
+    assert {r["kind"] for r in out["compute"]} == {"voxel", "spatial"}
+    (corridor,) = out["corridor"]
+    assert corridor["vehicles"] == 10 and corridor["road_m"] > 250 and corridor["area_ms"] > 0
+    assert "## The corridor" in (results / "area.md").read_text()
 
 
 @pytest.mark.slow

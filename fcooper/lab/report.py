@@ -12,6 +12,7 @@ from functools import partial
 from pathlib import Path
 from typing import Any
 
+from fcooper.area import Area
 from fcooper.cooperative import FUSION_MODES, CooperativeDetector
 from fcooper.errors import ConfigError
 from fcooper.frames import FrameSource, open_frames
@@ -225,10 +226,12 @@ def run_evaluation(
     min_points: int | None = None,
     progress: EvalProgress | None = None,
     command: str = "",
+    area: Area | None = None,
 ) -> EvalReport:
     """Load weights, simulate the split if needed, detect every receiver sample, compute APs.
 
-    ``progress`` (see :data:`EvalProgress`) hears of every scene and every sample."""
+    ``progress`` (see :data:`EvalProgress`) hears of every scene and every sample; ``area``:
+    each receiver answered by an area pass (:class:`fcooper.cooperative.CooperativeDetector`)."""
     _check_fusions(fusions)
     if split not in ("val", "test"):
         raise ConfigError(f"split must be val or test, got {split!r}")
@@ -252,7 +255,10 @@ def run_evaluation(
         "machine": machine_info(),
         "command": command,
     }
-    return _evaluate(CooperativeDetector(loaded.detector), own, coop, fusions, meta, progress)
+    if area is not None:
+        meta["area"] = asdict(area)
+    coop_detector = CooperativeDetector(loaded.detector, area=area)
+    return _evaluate(coop_detector, own, coop, fusions, meta, progress)
 
 
 def _check_fusions(fusions: Sequence[str]) -> None:

@@ -124,8 +124,18 @@ def fleet(tiny: LoadedWeights, keys: tuple[Path, dict[str, Ed25519PrivateKey]]) 
 
 @pytest.fixture
 def settings(tiny_weights: Path, keys: tuple[Path, dict[str, Ed25519PrivateKey]]) -> EdgeSettings:
-    """Signed, the tiny model, no slot wait and no rate limit: tests turn on what they test."""
-    return EdgeSettings(weights=tiny_weights, keys_dir=keys[0], slot_wait=0.0, rate_limit_hz=0.0)
+    """Signed, the tiny model, no slot wait and no rate limit: tests turn on what they test.
+
+    Per-receiver fusion: most of the edge's tests pin what one receiver's answer holds (who was
+    skipped and why, its stage times, its re-fusions); tests/edge_server/test_area.py takes the
+    default, area fusion, through the same app."""
+    return EdgeSettings(
+        weights=tiny_weights,
+        keys_dir=keys[0],
+        slot_wait=0.0,
+        rate_limit_hz=0.0,
+        fusion="receiver",
+    )
 
 
 @asynccontextmanager

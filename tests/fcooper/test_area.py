@@ -66,18 +66,30 @@ def _receiver_area(det: Detector, frame: WireFrame) -> Area:
 def test_one_receiver_is_fuse_and_detect(det: Detector, kind: str) -> None:
     """The receiver's frame and extent as the area: exactly the seam's boxes in its range."""
     me = _upload(det, "car0", kind)
-    others = [_upload(det, "car1", kind, x=4.0, yaw=-0.4, seed=1)]
-    others.append(_upload(det, "car2", kind, x=-6.0, yaw=1.2, seed=2))
-    expected = fuse_and_detect(det, me, others, model=MODEL)
-    result = fuse_area(det, [me, *others], _receiver_area(det, me), model=MODEL)
-    got = result.answers["car0"]
+    expected = fuse_and_detect(det, me, model=MODEL)
+    got = fuse_area(det, [me], _receiver_area(det, me), model=MODEL).answers["car0"]
     inside = det.config.grid.in_bev_range(expected.detections.boxes)
     assert len(got.detections) > 0
     assert torch.equal(got.detections.boxes, expected.detections.boxes[inside])
     assert torch.equal(got.detections.scores, expected.detections.scores[inside])
     np.testing.assert_allclose(got.world_boxes, expected.world_boxes[inside.numpy()], atol=1e-5)
-    assert got.mode == expected.mode and set(got.fused) == {"car1", "car2"}
-    assert len(got.seen_by) == len(got.detections)
+    assert got.mode == expected.mode and got.fused == ()
+    assert len(got.seen_by) == len(got.detections) and set(got.seen_by) <= {("car0",), ()}
+
+
+def test_half_a_voxel_off_the_lattice_is_moved_back(det: Detector) -> None:
+    """An area lattice a fraction of a voxel off the receiver's: every voxel lands in the cell
+    its centre falls in, and the boxes come back by that offset (exact for a shift)."""
+    me = _upload(det, "car0", "voxel", yaw=0.0)
+    expected = fuse_and_detect(det, me, model=MODEL).detections
+    area = replace(_receiver_area(det, me), origin=(0.12, -0.2), extent=None, tile_cells=None)
+    got = fuse_area(det, [me], area, model=MODEL).answers["car0"].detections
+    # Away from the range's edge, where a box may have no feature under it to say how far.
+    kept = expected.boxes[(expected.boxes[:, :2].abs() < 14).all(dim=1)]
+    ours = got.boxes[(got.boxes[:, :2].abs() < 14).all(dim=1)]
+    assert len(ours) == len(kept) > 10
+    match = bev_iou(ours.double().numpy(), kept.double().numpy()).argmax(axis=1)
+    np.testing.assert_allclose(ours.numpy(), kept[match].numpy(), atol=1e-4)
 
 
 def _scene() -> list[WireFrame]:
@@ -113,18 +125,19 @@ def test_tiles_with_the_receptive_margin_equal_one_grid() -> None:
     for vid, answer in tiles.answers.items():  # every car answered, each box seen by someone
         assert len(answer.detections) == len(one.answers[vid].detections)
         assert all(answer.seen_by)
-    # The trained refiner reads the direction to a box's sensor: per receiver always the
-    # receiver's, in the area the nearest upload's. Scores are the RPN's, exactly equal.
+    # With neighbours the receiver's answer is close to its own fusion's, not equal: the area
+    # moves the neighbours' voxels with tol 0 and back by their offset, and the refiner reads
+    # the direction to each box's nearest sensor, not always the receiver's.
     me = uploads[0]
     grid = lite.config.grid
     extent = (*grid.range_min[:2], *grid.range_max[:2])
     area = Area(me.pose[:2], me.pose[5], me.pose[2], extent, grid.grid_size[:2], 0)
-    expected = fuse_and_detect(lite, me, uploads[1:])
-    got = fuse_area(lite, uploads, area).answers[me.vehicle_id]
-    inside = grid.in_bev_range(expected.detections.boxes)
-    assert torch.equal(got.detections.scores, expected.detections.scores[inside])
-    moved = (got.detections.boxes - expected.detections.boxes[inside]).abs().amax(dim=0)
-    assert moved[:2].max() < 0.2 and moved[6] < 0.1, moved
+    expected = fuse_and_detect(lite, me, uploads[1:]).detections
+    got = fuse_area(lite, uploads, area).answers[me.vehicle_id].detections
+    kept = expected.boxes[grid.in_bev_range(expected.boxes)]
+    assert len(got) == len(kept)
+    iou = bev_iou(got.boxes.double().numpy(), kept.double().numpy())
+    assert (iou.max(axis=1) > 0.7).all(), iou.max(axis=1)
     alone = fuse_and_detect(lite, me)
     got = fuse_area(lite, [me], area).answers[me.vehicle_id]
     assert torch.equal(

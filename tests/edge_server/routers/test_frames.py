@@ -37,7 +37,7 @@ STAGES = {
 }
 # The agreed answer of POST /v1/frames (load generators are written against it).
 SCHEMA = {"vehicle_id", "seq", "t", "mode", "boxes", "world_boxes", "scores", "fused"}
-SCHEMA |= {"skipped", "times_ms"}
+SCHEMA |= {"skipped", "times_ms", "seen_by"}
 
 
 def _mutate(body: bytes, change: Callable[[dict[str, Any]], None]) -> bytes:
