@@ -65,6 +65,7 @@ __all__ = [
     "fuse",
     "fuse_and_detect",
     "fusion_input",
+    "pose_trusted",
     "select_neighbours",
 ]
 
@@ -180,7 +181,9 @@ def _arrays(payload: Payload) -> list[tuple[str, npt.NDArray[np.float32]]]:
     return [("boxes", payload.boxes), ("scores", payload.scores)]
 
 
-def _pose_trusted(frame: WireFrame, gate: tuple[float, float] | None) -> bool:
+def pose_trusted(frame: WireFrame, gate: tuple[float, float] | None) -> bool:
+    """Whether ``frame``'s reported pose sigma passes ``gate`` (m, deg); no gate or no
+    sigma passes."""
     sigma = frame.pose_sigma
     if gate is None or sigma is None:
         return True
@@ -199,7 +202,7 @@ def select_neighbours(
     ``limit`` last, over the fusable ones: all but the ``max_neighbours`` nearest)."""
     kept: list[WireFrame] = []
     skipped: list[Skipped] = []
-    receiver_trusted = _pose_trusted(receiver, settings.pose_gate)
+    receiver_trusted = pose_trusted(receiver, settings.pose_gate)
     for frame in others:
         reason, detail = _skip_reason(detector, receiver, frame, settings, model, receiver_trusted)
         if reason is None:
@@ -244,7 +247,7 @@ def _skip_reason(
     gate = settings.pose_gate
     if gate is not None and not receiver_trusted:
         return "pose_gate", f"the receiver's pose sigma {receiver.pose_sigma} exceeds {gate}"
-    if not _pose_trusted(frame, gate):
+    if not pose_trusted(frame, gate):
         return "pose_gate", f"pose sigma {frame.pose_sigma} exceeds {gate}"
     distance = _distance(receiver, frame)
     if distance > settings.comm_range:

@@ -16,6 +16,7 @@ import fcooper
 ROOT = Path(fcooper.__file__).parent
 PACKAGES = [
     "fcooper",
+    "fcooper.area",
     "fcooper.codec",
     "fcooper.frames",
     "fcooper.lab",

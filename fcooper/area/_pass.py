@@ -1,0 +1,285 @@
+"""One capture slot's area pass, from the uploads to every vehicle's answer
+(:mod:`fcooper.area`)."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+import numpy.typing as npt
+import torch
+
+from fcooper.area._features import (
+    _empty_input,
+    _offsets,
+    _positions,
+    _seen_by,
+    _shifted,
+    _subset,
+)
+from fcooper.area._tiles import (
+    Area,
+    Matrix,
+    TileKey,
+    _cross_tile_dedup,
+    _keep_mask,
+    _plans,
+    tile_detector,
+)
+from fcooper.codec import BoxesPayload, WireFrame
+from fcooper.edge import (
+    MODES,
+    EdgeResult,
+    FusionSettings,
+    check_model,
+    check_values,
+    finish,
+    fuse,
+    fuse_and_detect,
+    pose_trusted,
+)
+from fcooper.geometry import invert, pose_to_matrix, transform_boxes, transform_points
+from fcooper.model import Detections, Detector
+from fcooper.model.nms import nms_vote
+from fcooper.vehicle import Stopwatch
+
+
+@dataclass(frozen=True)
+class AreaAnswer(EdgeResult):
+    """One vehicle's answer from the area pass: :class:`EdgeResult` (boxes in its LiDAR frame
+    and the world's, its fused neighbours: the uploads that share a tile with it) and, per box,
+    ``seen_by``: the ids of the uploads with features under it."""
+
+    seen_by: tuple[tuple[str, ...], ...] = ()
+
+
+@dataclass(frozen=True)
+class AreaResult:
+    """One slot's area pass.
+
+    boxes:   (M, 7) float64 every box of the area, world frame; scores (M,).
+    seen_by: per box, the uploads with features under it.
+    tiles:   the lattice indices of the tiles that ran.
+    answers: per vehicle id, its :class:`AreaAnswer`.
+    times:   seconds per stage over the slot: ``place``, then the tiles' ``fuse``, ``middle``
+             (VFF, raw), ``voxelize``/``vfe`` (raw), ``rpn``, ``nms``, ``refine``, then
+             ``dedup`` and ``answer``.
+    """
+
+    boxes: npt.NDArray[np.float64]
+    scores: npt.NDArray[np.float64]
+    seen_by: tuple[tuple[str, ...], ...]
+    tiles: tuple[TileKey, ...]
+    answers: dict[str, AreaAnswer]
+    times: dict[str, float] = field(default_factory=dict)
+
+
+def _split(
+    detector: Detector,
+    uploads: Sequence[WireFrame],
+    area: Area,
+    settings: FusionSettings,
+    model: str | None,
+) -> tuple[list[WireFrame], list[WireFrame]]:
+    """The uploads whose data joins the area pass (a trusted pose), and those answered per
+    receiver: an untrusted pose, or a position outside the area's extent (its data, inside
+    the area, still joins; its range is not the area's to answer)."""
+    joined, alone = [], []
+    T_area_world = invert(area.matrix(0.0))
+    for frame in uploads:
+        check_model(detector, frame, model)
+        check_values(frame)
+        x, y = transform_points(np.array([frame.pose[:3]]), T_area_world)[0, :2]
+        e = area.extent
+        trusted = pose_trusted(frame, settings.pose_gate)
+        if trusted:
+            joined.append(frame)
+        if not trusted or (e is not None and not (e[0] <= x < e[2] and e[1] <= y < e[3])):
+            alone.append(frame)
+    return joined, alone
+
+
+@torch.no_grad()
+def fuse_area(
+    detector: Detector,
+    uploads: Sequence[WireFrame],
+    area: Area | None = None,
+    settings: FusionSettings | None = None,
+    *,
+    model: str | None = None,
+) -> AreaResult:
+    """One capture slot's uploads -> the area's boxes and every vehicle's answer (the steps of
+    the module docstring). ``uploads``: one frame per vehicle, of one slot; several kinds may
+    mix (each kind is its own pass: a VFF table cannot join an SFF map). ``model`` and the
+    errors as in :func:`fcooper.edge.fuse_and_detect`."""
+    area = area or Area()
+    settings = settings or FusionSettings()
+    detector.eval()
+    clock = Stopwatch()
+    joined, alone = _split(detector, uploads, area, settings, model)
+    boxes: list[Matrix] = []
+    scores: list[npt.NDArray[np.float64]] = []
+    seen: list[tuple[str, ...]] = []
+    answers: dict[str, AreaAnswer] = {}
+    ran: list[TileKey] = []
+    for kind in dict.fromkeys(f.kind for f in joined):
+        group = [f for f in joined if f.kind == kind]
+        kind_boxes, kind_scores, tiles, shared = _pass(detector, group, area, settings, clock)
+        ran += [t for t in tiles if t not in ran]
+        poses = [pose_to_matrix(np.asarray(f.pose)) for f in group]
+        with clock.stage("answer"):
+            kind_seen = _seen_by(kind_boxes, group, poses, detector)
+            for frame, T_world_r in zip(group, poses, strict=True):
+                if any(frame is f for f in alone):
+                    continue
+                answers[frame.vehicle_id] = _answer(
+                    detector, frame, T_world_r, kind_boxes, kind_scores, kind_seen, group, shared
+                )
+        boxes.append(kind_boxes)
+        scores.append(kind_scores)
+        seen += kind_seen
+    for frame in alone:  # per receiver, with the others of its kind
+        others = [f for f in uploads if f is not frame]
+        result = fuse_and_detect(detector, frame, others, settings, model=model)
+        answers[frame.vehicle_id] = AreaAnswer(**vars(result))
+    return AreaResult(
+        np.concatenate(boxes) if boxes else np.zeros((0, 7)),
+        np.concatenate(scores) if scores else np.zeros(0),
+        tuple(seen),
+        tuple(ran),
+        answers,
+        clock.times,
+    )
+
+
+def _pass(
+    detector: Detector,
+    group: Sequence[WireFrame],
+    area: Area,
+    settings: FusionSettings,
+    clock: Stopwatch,
+) -> tuple[Matrix, npt.NDArray[np.float64], list[TileKey], dict[str, set[TileKey]]]:
+    """One kind's area pass: world boxes (M, 7), scores (M,), the tiles that ran, and per
+    upload the tiles its elements reached."""
+    cfg = detector.config
+    z = area.z if area.z is not None else float(np.median([f.pose[2] for f in group]))
+    T_world_area = area.matrix(z)
+    T_area_world = invert(T_world_area)
+    links = [T_area_world @ pose_to_matrix(np.asarray(f.pose)) for f in group]
+    kind = group[0].kind
+    if kind == "boxes":  # late fusion: no map, one NMS and vote over the area
+        with clock.stage("fuse"):
+            moved = [
+                transform_boxes(f.payload.boxes.astype(np.float64), T)
+                for f, T in zip(group, links, strict=True)
+                if isinstance(f.payload, BoxesPayload)
+            ]
+            every = np.concatenate(moved)
+            every_scores = np.concatenate(
+                [f.payload.scores for f in group if isinstance(f.payload, BoxesPayload)]
+            )
+            kept_boxes, kept_scores = nms_vote(
+                torch.from_numpy(every),
+                torch.from_numpy(every_scores).double(),
+                cfg.nms_iou,
+                cfg.vote_iou,
+            )
+        world = transform_boxes(kept_boxes.numpy(), T_world_area)
+        return (
+            world,
+            kept_scores.numpy().astype(np.float64),
+            [],
+            {f.vehicle_id: set() for f in group},
+        )
+    with clock.stage("place"):
+        places = [
+            transform_points(_positions(f, detector), T)[:, :2]
+            for f, T in zip(group, links, strict=True)
+        ]
+        plans = _plans(detector, area, places)
+        shared: dict[str, set[TileKey]] = {f.vehicle_id: set() for f in group}
+        for plan in plans:
+            for n, _ in plan.members:
+                shared[group[n].vehicle_id].add(plan.name)
+    boxes: list[Matrix] = []
+    scores: list[npt.NDArray[np.float64]] = []
+    owner: list[npt.NDArray[np.int64]] = []
+    seams: list[npt.NDArray[np.bool_]] = []
+    for t, plan in enumerate(plans):
+        lattice, key, members = plan.lattice, plan.key, plan.members
+        tile_det = tile_detector(detector, lattice.cells)
+        cx, cy = lattice.centre(key)
+        T_area_tile = pose_to_matrix(np.array([cx, cy, 0.0, 0.0, 0.0, 0.0]))
+        T_tile_area = invert(T_area_tile)
+        senders = [(_subset(group[n], index), T_tile_area @ links[n]) for n, index in members]
+        spatial = fuse(
+            tile_det,
+            kind,
+            _empty_input(tile_det, kind),  # type: ignore[arg-type]
+            senders,
+            tol=area.tol,
+            clock=clock,
+            sender_grid=cfg.grid,
+        )
+        sensors = torch.tensor(np.array([(T_tile_area @ links[n])[:2, 3] for n, _ in members]))
+        found = finish(tile_det, spatial, clock, sensors)
+        local = found.boxes.double().cpu().numpy()
+        if kind in ("voxel", "spatial"):
+            with clock.stage("shift"):
+                elements = [
+                    (
+                        _positions(group[n], detector)[index if kind == "voxel" else slice(None)],
+                        T_tile_area @ links[n],
+                    )
+                    for n, index in members
+                ]
+                local = _shifted(
+                    local, _offsets(elements, tile_det.config.grid), tile_det.config.grid
+                )
+        keep, seam = _keep_mask(local, key, lattice, plan.ran)
+        boxes.append(transform_boxes(local[keep], T_world_area @ T_area_tile))
+        scores.append(found.scores.double().cpu().numpy()[keep])
+        owner.append(np.full(int(keep.sum()), t))
+        seams.append(seam[keep])
+    with clock.stage("dedup"):
+        world = np.concatenate(boxes)
+        world_scores = np.concatenate(scores)
+        index = _cross_tile_dedup(
+            world, world_scores, np.concatenate(owner), np.concatenate(seams), cfg.nms_iou
+        )
+        order = index[np.argsort(-world_scores[index], kind="stable")]
+    return world[order], world_scores[order], [p.name for p in plans], shared
+
+
+def _answer(
+    detector: Detector,
+    frame: WireFrame,
+    T_world_r: Matrix,
+    boxes: Matrix,
+    scores: npt.NDArray[np.float64],
+    seen: Sequence[tuple[str, ...]],
+    group: Sequence[WireFrame],
+    shared: dict[str, set[TileKey]],
+) -> AreaAnswer:
+    """The area's boxes centred in the vehicle's detection range, in its frame."""
+    local = transform_boxes(boxes, invert(T_world_r)) if len(boxes) else np.zeros((0, 7))
+    inside = detector.config.grid.in_bev_range(torch.from_numpy(local)).numpy()
+    own_tiles = shared[frame.vehicle_id]
+    fused = tuple(
+        f.vehicle_id
+        for f in group
+        if f.vehicle_id != frame.vehicle_id and (own_tiles & shared[f.vehicle_id] or not own_tiles)
+    )
+    detections = Detections(
+        torch.from_numpy(local[inside]).float(), torch.from_numpy(scores[inside]).float()
+    )
+    return AreaAnswer(
+        detections,
+        boxes[inside],
+        MODES[frame.kind],
+        fused,
+        (),
+        {},
+        tuple(s for s, k in zip(seen, inside, strict=True) if k),
+    )
