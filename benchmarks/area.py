@@ -9,9 +9,7 @@ by an area pass turned ``TURN_DEG`` against the world (the roads then run at tha
 
 Compute per slot: for each capture of the same scenes, the seconds of one area pass over all
 its vehicles' uploads against the sum of one per-receiver fusion per vehicle (one torch
-thread, medians over the captures); and the same on the ``corridor`` scenario (one test-split
-seed, VLP-16, VFF u8) with ``CORRIDOR`` connected cars on the same 300 m of road, medians of
-``REPEATS`` passes (per receiver: the edge's default of the 8 nearest neighbours).
+thread, medians over the captures). Many vehicles on one road: ``benchmarks/corridor.py``.
 
 Writes benchmarks/results/area.{md,json} (``--out DIR``: into DIR instead), one progress line
 per step on stderr. Run: ``python benchmarks/area.py``.
@@ -25,13 +23,12 @@ import statistics
 import sys
 import time
 from pathlib import Path
-from typing import Any
 
 import torch
 
 from fcooper.area import Area, fuse_area
 from fcooper.cooperative import CooperativeDetector
-from fcooper.edge import FusionSettings, fuse_and_detect
+from fcooper.edge import fuse_and_detect
 from fcooper.frames import Frame
 from fcooper.lab.datasets import DataSpec, default_data_root, scene_set
 from fcooper.lab.inspection import DEFAULT_MIN_POINTS
@@ -47,7 +44,6 @@ from fcooper.lab.machine import (
 from fcooper.lab.report import EvalReport, run_evaluation
 from fcooper.lab.samples import GroundTruth
 from fcooper.model.weights import SHIPPED_WEIGHTS, load_detector
-from fcooper.sim import SimConfig, simulate_frames
 
 # --- configuration -------------------------------------------------------------------------
 WEIGHTS = SHIPPED_WEIGHTS
@@ -57,9 +53,6 @@ FRAMES = 5
 MODES = "none,vff,sff,raw,late"
 TURN_DEG = 40.0
 TIMED_KINDS = ("voxel", "spatial")
-CORRIDOR = "10,30,100"
-CORRIDOR_SEED = 20_000
-REPEATS = 3
 DATA = default_data_root()
 OUT = Path(__file__).parent / "results" / "area"
 # -------------------------------------------------------------------------------------------
@@ -148,44 +141,6 @@ def _compute(args: argparse.Namespace, log: StepLog) -> list[dict[str, object]]:
     return rows
 
 
-def _corridor(args: argparse.Namespace, log: StepLog) -> list[dict[str, Any]]:
-    """Seconds of one area pass against the per-receiver fusions, per fleet size."""
-    loaded = load_detector(args.weights)
-    det = loaded.detector
-    coop = CooperativeDetector(det, dtype="u8", model_id=loaded.model_id)
-    settings = FusionSettings(max_neighbours=8)  # the edge's default
-    rows = []
-    for n in (int(v) for v in args.corridor.split(",") if v):
-        config = SimConfig("corridor", n, 1, "vlp16", CORRIDOR_SEED)
-        _, frames, _ = next(iter(simulate_frames(config)))
-        uploads = [coop.upload(f, "voxel") for f in frames.values()]
-        times, result = [], None
-        for _ in range(args.repeats):
-            start = time.perf_counter()
-            result = fuse_area(det, uploads, settings=settings, model=loaded.model_id)
-            times.append(time.perf_counter() - start)
-        assert result is not None
-        start = time.perf_counter()
-        for u in uploads:
-            others = [o for o in uploads if o is not u]
-            fuse_and_detect(det, u, others, settings, model=loaded.model_id)
-        receivers = time.perf_counter() - start
-        xs = [f.pose[0] for f in frames.values()]
-        rows.append(
-            {
-                "vehicles": n,
-                "road_m": max(xs) - min(xs),
-                "crops": len(result.tiles),
-                "boxes": len(result.boxes),
-                "area_ms": 1e3 * statistics.median(times),
-                "stages_ms": {k: 1e3 * v for k, v in result.times.items()},
-                "per_receiver_ms": 1e3 * receivers,
-            }
-        )
-        log(f"corridor {n} vehicles")
-    return rows
-
-
 def main() -> None:
     args = benchmark_options(
         __doc__,
@@ -195,14 +150,11 @@ def main() -> None:
         frames=FRAMES,
         modes=MODES,
         data=DATA,
-        corridor=CORRIDOR,
-        repeats=REPEATS,
     )
     torch.set_num_threads(1)
     log = StepLog("area")
     accuracy, meta = _accuracy(args, log)
     compute = _compute(args, log)
-    corridor = _corridor(args, log)
     info = machine_info()
     names = [k for k in accuracy[0] if k not in ("mode", "lidar", "range")]
     lines = [
@@ -242,31 +194,6 @@ def main() -> None:
             f"| {c['kind']} | {c['captures']} | {c['vehicles']:g} | {c['area_ms']:.0f} | "
             f"{c['per_receiver_ms']:.0f} | {c['ratio']:.2f} |"
         )
-    lines += [
-        "",
-        f"## The corridor (seed {CORRIDOR_SEED}, VLP-16, VFF u8, one torch thread)",
-        "",
-        "One capture of N connected cars along the same road; one area pass (crops over the "
-        "data) against one per-receiver fusion per car (8 nearest neighbours each).",
-        "",
-        "| vehicles | fleet spread m | crops | boxes | area pass ms | per car ms | "
-        "per-receiver fusions ms | ratio |",
-        "|---:|---:|---:|---:|---:|---:|---:|---:|",
-    ]
-    for c in corridor:
-        area_ms, n, receivers = c["area_ms"], c["vehicles"], c["per_receiver_ms"]
-        lines.append(
-            f"| {n} | {c['road_m']:.0f} | {c['crops']} | {c['boxes']} | {area_ms:.0f} | "
-            f"{area_ms / n:.1f} | {receivers:.0f} | {receivers / area_ms:.1f} |"
-        )
-    if len(corridor) > 1:
-        first, last = corridor[0], corridor[-1]
-        lines += [
-            "",
-            f"Compute per slot at N = {last['vehicles']} is "
-            f"{last['area_ms'] / first['area_ms']:.2f}x N = {first['vehicles']} on the same "
-            "road (target <= 1.5x).",
-        ]
     write_results(
         args.out,
         {
@@ -274,7 +201,6 @@ def main() -> None:
             "command": " ".join(["python", *sys.argv]),
             "accuracy": accuracy,
             "compute": compute,
-            "corridor": corridor,
             **meta,
         },
         lines,

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from edge_server.settings import EdgeSettings
+from fcooper.area import MAX_CROP_CELLS
 from fcooper.codec import CodecLimits
 from fcooper.errors import ConfigError
 from fcooper.model import DetectorConfig
@@ -41,10 +42,12 @@ class MemoryBudget:
     decoding: ``decode_workers`` x (the inflated map + msgpack's copies of its bins + the
               decoded arrays, twice for the conversions that pass through a copy);
     store:    ``max_store_bytes`` of decoded frames;
-    fusion:   (``inference_workers`` + the re-fusion thread) x (1 + ``max_neighbours``) dense
-              maps of the detector's grid (the receiver's and every fused neighbour's features
-              in the receiver's grid, twice for the copies fusion makes; at most
-              ``max_vehicles`` take part).
+    fusion:   per receiver, (``inference_workers`` + the re-fusion thread) x (1 +
+              ``max_neighbours``) dense maps of the detector's grid (the receiver's and every
+              fused neighbour's features in the receiver's grid, twice for the copies fusion
+              makes; at most ``max_vehicles`` take part); per area, ``inference_workers`` x
+              (every stored table, at most ``max_store_bytes``, + 8 maps of the largest crop,
+              :data:`fcooper.area.MAX_CROP_CELLS` a side).
     """
 
     bodies: int
@@ -128,11 +131,18 @@ def memory_budget(
     per_decode = 2 * limits.max_decompressed_bytes + 2 * decoded
     dense = _F32 * max(nx * ny * nz * config.voxel_channels, nx * ny * config.spatial_channels)
     fused = min(settings.max_vehicles, 1 + settings.max_neighbours)
+    fusion = (settings.inference_workers + 1) * fused * 2 * dense
+    if settings.fusion == "area":
+        # A pass holds every stored table (at most the store's bytes) and the maps of its
+        # largest crop: the dense scatter, the spatial map, the RPN's blocks and upsampled
+        # concatenation (about 3 maps), the refiner's samples: 8 spatial maps is an upper bound.
+        crop = _F32 * MAX_CROP_CELLS**2 * max(nz * config.voxel_channels, config.spatial_channels)
+        fusion = settings.inference_workers * (settings.max_store_bytes + 8 * crop)
     return MemoryBudget(
         bodies=settings.max_in_flight * limits.max_compressed_bytes,
         decoding=settings.decode_workers * per_decode,
         store=settings.max_store_bytes,
-        fusion=(settings.inference_workers + 1) * fused * 2 * dense,
+        fusion=fusion,
         budget=settings.memory_budget_bytes,
     )
 

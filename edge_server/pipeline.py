@@ -218,7 +218,9 @@ class FramePipeline:
         result: EdgeResult
         if self.area is not None:
             result, slot, seconds["queue"] = await self.area.answer(frame)
-            seconds.update(slot.times)  # the slot's pass: every upload in it shares the stages
+            # Answered in the slot's pass: its stages, shared by every upload in it; answered
+            # per receiver (apart from everyone, or another kind): its own fusion's.
+            seconds.update(result.times or slot.times)
         else:
             result, seconds["queue"] = await self.pool.run(self._fusion_job(frame))
             seconds.update(result.times)
@@ -282,7 +284,8 @@ class FramePipeline:
         """A slot's pass is done: every vehicle in it gets its answer as latest detections
         (the store keeps it only while the vehicle's stored frame is the one answered)."""
         for frame in frames:
-            answer = _result(frame, result.answers[frame.vehicle_id], result.times)
+            mine = result.answers[frame.vehicle_id]
+            answer = _result(frame, mine, mine.times or result.times)
             self.store.set_detections(frame.vehicle_id, answer)
 
     # -- re-fusion -------------------------------------------------------------------------

@@ -92,7 +92,7 @@ class EdgeSettings(BaseSettings):
         default=0.0, description="The area frame's x axis in the world (deg): the main road."
     )
     ttl: PositiveFloat = Field(default=3.0, description="Forget a vehicle silent this long (s).")
-    max_vehicles: PositiveInt = Field(default=64, description="Vehicles stored at once.")
+    max_vehicles: PositiveInt = Field(default=256, description="Vehicles stored at once.")
     max_store_bytes: PositiveInt = Field(default=256 * _MiB, description="Decoded bytes stored.")
     max_body_bytes: PositiveInt | None = Field(
         default=None, description="Body cap (default: the largest f32 frame, compressed)."

@@ -75,6 +75,7 @@ RUNS_OF = {
     "test_domain": ("domain",),
     "test_realism": ("realism",),
     "test_area": ("area",),
+    "test_corridor": ("corridor",),
     "test_train_recipe_smoke": ("recipe",),
 }
 
@@ -104,7 +105,8 @@ class Runs:
             "detector_speed": ("--presets", "lite", "--repeats", "2"),
             "sim_speed": ("--frames", "2", "--vehicles", "2"),
             "link": ("--quick",),
-            "area": (*tiny, "--modes", "none,vff", "--corridor", "10", "--repeats", "1"),
+            "area": (*tiny, "--modes", "none,vff"),
+            "corridor": ("--vehicles", "4,10", "--repeats", "1"),
         }
         for name, args in jobs.items():  # in this order: table1 holds a worker from the start
             if name not in wanted:
@@ -303,9 +305,17 @@ def test_area(runs: Runs) -> None:
     assert {r["mode"] for r in out["accuracy"]} == {"none", "vff"}
     assert all(names <= set(r) for r in out["accuracy"])
     assert {r["kind"] for r in out["compute"]} == {"voxel", "spatial"}
-    (corridor,) = out["corridor"]
-    assert corridor["vehicles"] == 10 and corridor["road_m"] > 250 and corridor["area_ms"] > 0
-    assert "## The corridor" in (results / "area.md").read_text()
+    assert all(r["area_ms"] > 0 and r["per_receiver_ms"] > 0 for r in out["compute"])
+    assert "## Accuracy" in (results / "area.md").read_text()
+
+
+@pytest.mark.slow
+def test_corridor(runs: Runs) -> None:
+    results, out = runs.bench("corridor")
+    assert [r["vehicles"] for r in out["rows"]] == [4, 10]
+    for r in out["rows"]:
+        assert r["fleet_m"] > 250 and r["crops"] >= 1 and r["area_ms"] > 0
+    assert "N = 10 is" in (results / "corridor.md").read_text()
 
 
 @pytest.mark.slow

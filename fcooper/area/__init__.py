@@ -42,9 +42,10 @@ slot board); a frame of another model, grid or channel count raises
 """
 
 from fcooper.area._pass import AreaAnswer, AreaResult, fuse_area
-from fcooper.area._tiles import Area, receptive_radius, tile_detector
+from fcooper.area._tiles import MAX_CROP_CELLS, Area, receptive_radius, tile_detector
 
 __all__ = [
+    "MAX_CROP_CELLS",
     "Area",
     "AreaAnswer",
     "AreaResult",

@@ -21,7 +21,8 @@ from fcooper.area._features import (
 from fcooper.area._tiles import (
     Area,
     Matrix,
-    TileKey,
+    TileName,
+    _clusters,
     _cross_tile_dedup,
     _keep_mask,
     _plans,
@@ -58,9 +59,11 @@ class AreaAnswer(EdgeResult):
 class AreaResult:
     """One slot's area pass.
 
-    boxes:   (M, 7) float64 every box of the area, world frame; scores (M,).
+    boxes:   (M, 7) float64 every box of the area pass, world frame; scores (M,) (a vehicle
+             answered per receiver has its boxes in its answer only).
     seen_by: per box, the uploads with features under it.
-    tiles:   the lattice indices of the tiles that ran.
+    tiles:   the tiles that ran: lattice indices ``(i, j)``, or ``(c,)`` the crop over cluster
+             ``c`` of uploads (``(c, i, j)``: a tile of a cluster too long for one crop).
     answers: per vehicle id, its :class:`AreaAnswer`.
     times:   seconds per stage over the slot: ``place``, then the tiles' ``fuse``, ``middle``
              (VFF, raw), ``voxelize``/``vfe`` (raw), ``rpn``, ``nms``, ``refine``, then
@@ -70,7 +73,7 @@ class AreaResult:
     boxes: npt.NDArray[np.float64]
     scores: npt.NDArray[np.float64]
     seen_by: tuple[tuple[str, ...], ...]
-    tiles: tuple[TileKey, ...]
+    tiles: tuple[TileName, ...]
     answers: dict[str, AreaAnswer]
     times: dict[str, float] = field(default_factory=dict)
 
@@ -82,9 +85,10 @@ def _split(
     settings: FusionSettings,
     model: str | None,
 ) -> tuple[list[WireFrame], list[WireFrame]]:
-    """The uploads whose data joins the area pass (a trusted pose), and those answered per
-    receiver: an untrusted pose, or a position outside the area's extent (its data, inside
-    the area, still joins; its range is not the area's to answer)."""
+    """The uploads whose data joins the area pass (a trusted pose, a kind the area fuses),
+    and those answered per receiver: an untrusted pose, another kind, or a position outside
+    the area's extent (its data, inside the area, still joins; its range is not the area's
+    to answer)."""
     joined, alone = [], []
     T_area_world = invert(area.matrix(0.0))
     for frame in uploads:
@@ -92,10 +96,10 @@ def _split(
         check_values(frame)
         x, y = transform_points(np.array([frame.pose[:3]]), T_area_world)[0, :2]
         e = area.extent
-        trusted = pose_trusted(frame, settings.pose_gate)
-        if trusted:
+        fused = pose_trusted(frame, settings.pose_gate) and frame.kind in area.kinds
+        if fused:
             joined.append(frame)
-        if not trusted or (e is not None and not (e[0] <= x < e[2] and e[1] <= y < e[3])):
+        if not fused or (e is not None and not (e[0] <= x < e[2] and e[1] <= y < e[3])):
             alone.append(frame)
     return joined, alone
 
@@ -122,10 +126,11 @@ def fuse_area(
     scores: list[npt.NDArray[np.float64]] = []
     seen: list[tuple[str, ...]] = []
     answers: dict[str, AreaAnswer] = {}
-    ran: list[TileKey] = []
+    ran: list[TileName] = []
     for kind in dict.fromkeys(f.kind for f in joined):
         group = [f for f in joined if f.kind == kind]
-        kind_boxes, kind_scores, tiles, shared = _pass(detector, group, area, settings, clock)
+        kind_boxes, kind_scores, tiles, shared, isolated = _pass(detector, group, area, clock)
+        alone += [f for f in isolated if not any(f is a for a in alone)]
         ran += [t for t in tiles if t not in ran]
         poses = [pose_to_matrix(np.asarray(f.pose)) for f in group]
         with clock.stage("answer"):
@@ -141,7 +146,8 @@ def fuse_area(
         seen += kind_seen
     for frame in alone:  # per receiver, with the others of its kind
         others = [f for f in uploads if f is not frame]
-        result = fuse_and_detect(detector, frame, others, settings, model=model)
+        with clock.stage("per_receiver"):
+            result = fuse_and_detect(detector, frame, others, settings, model=model)
         answers[frame.vehicle_id] = AreaAnswer(**vars(result))
     return AreaResult(
         np.concatenate(boxes) if boxes else np.zeros((0, 7)),
@@ -154,14 +160,14 @@ def fuse_area(
 
 
 def _pass(
-    detector: Detector,
-    group: Sequence[WireFrame],
-    area: Area,
-    settings: FusionSettings,
-    clock: Stopwatch,
-) -> tuple[Matrix, npt.NDArray[np.float64], list[TileKey], dict[str, set[TileKey]]]:
-    """One kind's area pass: world boxes (M, 7), scores (M,), the tiles that ran, and per
-    upload the tiles its elements reached."""
+    detector: Detector, group: Sequence[WireFrame], area: Area, clock: Stopwatch
+) -> tuple[
+    Matrix, npt.NDArray[np.float64], list[TileName], dict[str, set[TileName]], list[WireFrame]
+]:
+    """One kind's area pass: world boxes (M, 7), scores (M,), the tiles that ran, per upload
+    the tiles its elements reached, and the uploads left to answer per receiver: those whose
+    data lie apart from everyone's (in their own frame, alone, they are exactly the single
+    vehicle; in a crop of their own they would be moved for nothing)."""
     cfg = detector.config
     z = area.z if area.z is not None else float(np.median([f.pose[2] for f in group]))
     T_world_area = area.matrix(z)
@@ -191,14 +197,17 @@ def _pass(
             kept_scores.numpy().astype(np.float64),
             [],
             {f.vehicle_id: set() for f in group},
+            [],
         )
     with clock.stage("place"):
         places = [
             transform_points(_positions(f, detector), T)[:, :2]
             for f, T in zip(group, links, strict=True)
         ]
-        plans = _plans(detector, area, places)
-        shared: dict[str, set[TileKey]] = {f.vehicle_id: set() for f in group}
+        clusters = _clusters(detector, places) if area.tile_cells is None else []
+        isolated = [group[c[0]] for c in clusters if len(c) == 1]
+        plans = _plans(detector, area, places, [c for c in clusters if len(c) > 1])
+        shared: dict[str, set[TileName]] = {f.vehicle_id: set() for f in group}
         for plan in plans:
             for n, _ in plan.members:
                 shared[group[n].vehicle_id].add(plan.name)
@@ -242,6 +251,8 @@ def _pass(
         scores.append(found.scores.double().cpu().numpy()[keep])
         owner.append(np.full(int(keep.sum()), t))
         seams.append(seam[keep])
+    if not plans:
+        return np.zeros((0, 7)), np.zeros(0), [], shared, isolated
     with clock.stage("dedup"):
         world = np.concatenate(boxes)
         world_scores = np.concatenate(scores)
@@ -249,7 +260,7 @@ def _pass(
             world, world_scores, np.concatenate(owner), np.concatenate(seams), cfg.nms_iou
         )
         order = index[np.argsort(-world_scores[index], kind="stable")]
-    return world[order], world_scores[order], [p.name for p in plans], shared
+    return world[order], world_scores[order], [p.name for p in plans], shared, isolated
 
 
 def _answer(
@@ -260,7 +271,7 @@ def _answer(
     scores: npt.NDArray[np.float64],
     seen: Sequence[tuple[str, ...]],
     group: Sequence[WireFrame],
-    shared: dict[str, set[TileKey]],
+    shared: dict[str, set[TileName]],
 ) -> AreaAnswer:
     """The area's boxes centred in the vehicle's detection range, in its frame."""
     local = transform_boxes(boxes, invert(T_world_r)) if len(boxes) else np.zeros((0, 7))

@@ -23,8 +23,15 @@ from fcooper.voxel import VoxelGrid
 
 Matrix = npt.NDArray[np.float64]
 TileKey = tuple[int, int]
+# A tile as AreaResult.tiles names it: (i, j) on the area's lattice; (c,) the crop of cluster
+# c; (c, i, j) a tile of cluster c's lattice when its crop would be too large.
+TileName = tuple[int, ...]
 # Metres from a seam within which a box may overlap one of the other tile's: a car's length.
 _SEAM = 6.0
+# The largest crop side (cells): 256 m for lite, 16 of its areas. The maps of one pass stay
+# under ~0.3 GB (spatial map, RPN blocks, refiner samples), a bound the edge's memory budget
+# counts; a longer cluster runs on tiles of this size with the exact margin.
+MAX_CROP_CELLS = 512
 
 
 @dataclass(frozen=True)
@@ -49,6 +56,10 @@ class Area:
              joining a receiver's own grid, copies 40 % of the voxels into a neighbour when
              every upload is moved: single-vehicle AP@0.7 near fell 94.6 -> 77.3 (HDL-64E,
              test scenes, grid half a voxel off; 94.6 -> 93.8 at tol 0, docs/edge.md).
+    kinds:   the payload kinds fused as an area; the others are answered per receiver. VFF
+             and late fusion are there by default: on the test split an area pass (aligned
+             axes) came within 1.6 points of per-receiver AP@0.7 near and 2-4 above it far,
+             while SFF lost 5-7 points near and raw 1-5 (benchmarks/results/area.md).
     """
 
     origin: tuple[float, float] = (0.0, 0.0)
@@ -58,8 +69,12 @@ class Area:
     tile_cells: tuple[int, int] | None = None
     margin_cells: int | None = None
     tol: float = 0.0
+    kinds: tuple[str, ...] = ("voxel", "boxes")
 
     def __post_init__(self) -> None:
+        unknown = set(self.kinds) - {"voxel", "spatial", "points", "boxes"}
+        if unknown:
+            raise ConfigError(f"area kinds must be voxel, spatial, points or boxes, got {unknown}")
         values = (
             *self.origin,
             self.yaw,
@@ -157,18 +172,19 @@ def _tile_detector(detector: Detector, cells: tuple[int, int]) -> Detector:
 
 @dataclass(frozen=True)
 class _Lattice:
-    """The tiles' geometry in the area frame: core sizes and margin in cells and metres."""
+    """The tiles' geometry in the area frame: a tile's cells, its margins along x and y (cells
+    shared with the neighbour on that side), the voxel size and where tile (0, 0) is centred."""
 
     cells: tuple[int, int]
-    margin: int
+    margin: tuple[int, int]
     voxel: tuple[float, float]
     offset: tuple[float, float] = (0.0, 0.0)  # the centre of tile (0, 0) in the area frame
 
     @property
     def core(self) -> tuple[float, float]:
         return (
-            (self.cells[0] - 2 * self.margin) * self.voxel[0],
-            (self.cells[1] - 2 * self.margin) * self.voxel[1],
+            (self.cells[0] - 2 * self.margin[0]) * self.voxel[0],
+            (self.cells[1] - 2 * self.margin[1]) * self.voxel[1],
         )
 
     @property
@@ -205,7 +221,7 @@ def _crop(detector: Detector, area: Area, xy: npt.NDArray[np.float64]) -> _Latti
     centre = (lo + hi) / 2
     return _Lattice(
         (int(cells[0]), int(cells[1])),
-        0,
+        (0, 0),
         (float(voxel[0]), float(voxel[1])),
         (float(centre[0]), float(centre[1])),
     )
@@ -224,7 +240,7 @@ def _lattice(detector: Detector, area: Area) -> _Lattice:
             f"area tiles of {cells} cells need sides divisible by {stride} and larger than "
             f"twice the margin ({margin} cells) plus {stride}"
         )
-    return _Lattice(cells, margin, (cfg.grid.voxel_size[0], cfg.grid.voxel_size[1]))
+    return _Lattice(cells, (margin, margin), (cfg.grid.voxel_size[0], cfg.grid.voxel_size[1]))
 
 
 def _tile_members(
@@ -319,40 +335,97 @@ def _cross_tile_dedup(
 class _Plan:
     """One tile to run: its lattice and key there, the uploads' elements in it (upload index,
     element indices), the keys of the tiles that run beside it on that lattice, and its name
-    in :attr:`AreaResult.tiles` (the lattice key; ``(cluster, 0)`` for crops)."""
+    in :attr:`AreaResult.tiles` (:data:`TileName`)."""
 
     lattice: _Lattice
     key: TileKey
     members: list[tuple[int, npt.NDArray[np.int64]]]
     ran: frozenset[TileKey]
-    name: TileKey
+    name: TileName
 
 
 def _plans(
-    detector: Detector, area: Area, places: Sequence[npt.NDArray[np.floating]]
+    detector: Detector,
+    area: Area,
+    places: Sequence[npt.NDArray[np.floating]],
+    clusters: Sequence[Sequence[int]],
 ) -> list[_Plan]:
     """The tiles of one pass over the uploads' elements ``places`` (area frame xy, one array
-    per upload): the lattice's tiles that hold data, or one crop per cluster of uploads."""
+    per upload): the lattice's tiles that hold data, or one crop per cluster of uploads
+    (``clusters``, :func:`_clusters`); a
+    cluster whose crop would pass :data:`MAX_CROP_CELLS` on a side runs on a lattice of tiles
+    that size instead (with the exact margin), which bounds every pass's maps."""
     if area.tile_cells is not None:
         lattice = _lattice(detector, area)
-        bounds = _bounds(area, lattice)
-        members: dict[TileKey, list[tuple[int, npt.NDArray[np.int64]]]] = {}
-        for n, xy in enumerate(places):
-            for key, index in _tile_members(xy, lattice, bounds).items():
-                members.setdefault(key, []).append((n, index))
-        ran = frozenset(members)
-        return [_Plan(lattice, k, members[k], ran, k) for k in sorted(members)]
+        return _lattice_plans(
+            detector, lattice, places, range(len(places)), None, _bounds(area, lattice)
+        )
     plans = []
-    for c, cluster in enumerate(_clusters(detector, places)):
+    for c, cluster in enumerate(clusters):
         lattice = _crop(detector, area, np.concatenate([places[n] for n in cluster]))
+        if max(lattice.cells) > MAX_CROP_CELLS:
+            strips = _strips(detector, lattice)
+            plans += _lattice_plans(
+                detector, strips, places, cluster, c, _strip_bounds(lattice, strips)
+            )
+            continue
         inside = [
             (n, index)
             for n in cluster
             for index in _tile_members(places[n], lattice, (0, 0, 0, 0)).values()
         ]
         if inside:
-            plans.append(_Plan(lattice, (0, 0), inside, frozenset({(0, 0)}), (c, 0)))
+            plans.append(_Plan(lattice, (0, 0), inside, frozenset({(0, 0)}), (c,)))
     return plans
+
+
+def _strips(detector: Detector, crop: _Lattice) -> _Lattice:
+    """Tiles over a crop too long for one pass: along each axis where the crop passes
+    :data:`MAX_CROP_CELLS`, tiles that long with the exact margin; along the other, the crop's
+    own width and no margin (a corridor becomes a row of tiles as wide as its data)."""
+    stride = 2 ** len(detector.config.rpn_blocks)
+    margin = -(-receptive_radius(detector) // (stride // 2)) * (stride // 2)
+    cells, margins, offset = [], [], []
+    for axis in range(2):
+        n, v = crop.cells[axis], crop.voxel[axis]
+        lo = crop.offset[axis] - n * v / 2
+        if n <= MAX_CROP_CELLS:
+            cells.append(n)
+            margins.append(0)
+            offset.append(crop.offset[axis])
+        else:
+            core = MAX_CROP_CELLS - 2 * margin
+            cells.append(MAX_CROP_CELLS)
+            margins.append(margin)
+            offset.append(lo + core * v / 2)
+    return _Lattice(
+        (cells[0], cells[1]), (margins[0], margins[1]), crop.voxel, (offset[0], offset[1])
+    )
+
+
+def _strip_bounds(crop: _Lattice, strips: _Lattice) -> tuple[int, int, int, int]:
+    """Lattice indices of the strips that cover the crop: ``(0, 0, count_x - 1, count_y - 1)``."""
+    counts = [math.ceil(crop.cells[a] * crop.voxel[a] / strips.core[a] - 1e-9) for a in range(2)]
+    return 0, 0, counts[0] - 1, counts[1] - 1
+
+
+def _lattice_plans(
+    detector: Detector,
+    lattice: _Lattice,
+    places: Sequence[npt.NDArray[np.floating]],
+    uploads: Sequence[int],
+    cluster: int | None,
+    bounds: tuple[int, int, int, int] | None,
+) -> list[_Plan]:
+    """The tiles of ``lattice`` within ``bounds`` that hold data of ``uploads``, named
+    ``(i, j)``, or ``(cluster, i, j)`` for the strips of a cluster too large for one crop."""
+    members: dict[TileKey, list[tuple[int, npt.NDArray[np.int64]]]] = {}
+    for n in uploads:
+        for key, index in _tile_members(places[n], lattice, bounds).items():
+            members.setdefault(key, []).append((n, index))
+    ran = frozenset(members)
+    prefix = () if cluster is None else (cluster,)
+    return [_Plan(lattice, k, members[k], ran, (*prefix, *k)) for k in sorted(members)]
 
 
 def _clusters(detector: Detector, places: Sequence[npt.NDArray[np.floating]]) -> list[list[int]]:

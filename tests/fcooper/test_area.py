@@ -59,6 +59,7 @@ def _receiver_area(det: Detector, frame: WireFrame) -> Area:
         extent=(lo[0], lo[1], hi[0], hi[1]),
         tile_cells=(nx, ny),
         margin_cells=0,
+        kinds=KINDS,  # the area path for every kind, not only the default's voxel and boxes
     )
 
 
@@ -82,7 +83,8 @@ def test_half_a_voxel_off_the_lattice_is_moved_back(det: Detector) -> None:
     its centre falls in, and the boxes come back by that offset (exact for a shift)."""
     me = _upload(det, "car0", "voxel", yaw=0.0)
     expected = fuse_and_detect(det, me, model=MODEL).detections
-    area = replace(_receiver_area(det, me), origin=(0.12, -0.2), extent=None, tile_cells=None)
+    # One tile of the receiver's size around its cloud (+-14 m): the area path, no seams.
+    area = replace(_receiver_area(det, me), origin=(0.12, -0.2), extent=None)
     got = fuse_area(det, [me], area, model=MODEL).answers["car0"].detections
     # Away from the range's edge, where a box may have no feature under it to say how far.
     kept = expected.boxes[(expected.boxes[:, :2].abs() < 14).all(dim=1)]
@@ -159,6 +161,16 @@ def test_seen_by_names_the_uploads_under_a_box(det: Detector) -> None:
     assert 0 < len(mine) < len(result.boxes) and det.config.grid.in_bev_range(mine).all()
 
 
+def test_a_vehicle_apart_from_everyone_is_answered_in_its_own_frame(det: Detector) -> None:
+    alone = _upload(det, "alone", "voxel", x=300.0, seed=3)
+    pair = [_upload(det, "a", "voxel"), _upload(det, "b", "voxel", x=6.0, seed=1)]
+    result = fuse_area(det, [*pair, alone], model=MODEL)
+    expected = fuse_and_detect(det, alone, model=MODEL)
+    assert torch.equal(result.answers["alone"].detections.boxes, expected.detections.boxes)
+    assert result.tiles == ((0,),) and "per_receiver" in result.times
+    assert set(result.answers["a"].fused) == {"b"}
+
+
 def test_who_cannot_join_is_answered_per_receiver(det: Detector) -> None:
     settings = FusionSettings(pose_gate=(0.5, 1.0))
     shaky = _upload(det, "shaky", "voxel", sigma=(2.0, 0.1))
@@ -207,3 +219,18 @@ def test_tile_detector_shares_the_weights(det: Detector) -> None:
     assert tile.config.grid.grid_size[:2] == (128, 96)
     assert tile.rpn is det.rpn and tile.vfe is det.vfe
     assert tile_detector(det, (128, 96)) is tile and tile_detector(det, (64, 64)) is det
+
+
+def test_a_cluster_too_long_for_one_crop_runs_on_tiles(
+    det: Detector, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Two vehicles 40 m apart are one cluster (one crop); past the crop bound the cluster
+    runs on a lattice of tiles that size, named (cluster, i, j), and everyone is answered.
+    (Boxes equal to a padded crop's: the lite test above, on tiles of the trained size.)"""
+    uploads = [_upload(det, "a", "voxel", yaw=0.0), _upload(det, "b", "voxel", x=40.0, seed=1)]
+    quiet = Detector(replace(det.config, score_threshold=0.5)).eval()  # untrained: no boxes
+    assert fuse_area(quiet, uploads, model=MODEL).tiles == ((0,),)
+    monkeypatch.setattr("fcooper.area._tiles.MAX_CROP_CELLS", 128)
+    tiled = fuse_area(quiet, uploads, model=MODEL)
+    assert len(tiled.tiles) > 1 and all(len(t) == 3 and t[0] == 0 for t in tiled.tiles)
+    assert set(tiled.answers) == {"a", "b"}

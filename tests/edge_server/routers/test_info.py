@@ -22,7 +22,7 @@ async def test_info_says_what_a_client_needs(edge: EdgeFactory, fleet: Fleet) ->
     assert info["limits"]["max_grid_cells"] == cfg.grid.num_voxels
     assert info["limits"]["max_body_bytes"] == info["limits"]["max_compressed_bytes"]
     assert info["memory"]["total"] <= info["memory"]["budget"]
-    assert info["store"]["max_vehicles"] == 64 and info["store"]["vehicles"] == 0
+    assert info["store"]["max_vehicles"] == 256 and info["store"]["vehicles"] == 0
     assert info["auth"]["mode"] == "signed" and info["auth"]["warning"] is None
     assert info["auth"]["headers"]["signature"] == HEADERS.signature
     assert info["slots"]["slot_wait_s"] == 0.25

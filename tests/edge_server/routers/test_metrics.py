@@ -43,7 +43,7 @@ async def test_metrics_move_with_frames(edge: EdgeFactory, fleet: Fleet) -> None
         after["fcooper_rejections_total", (("field", "X-FCooper-Seq"), ("reason", "replay"))] == 1
     )
     assert after["fcooper_active_vehicles", ()] == 2 and after["fcooper_store_bytes", ()] > 0
-    assert after["fcooper_store_max_vehicles", ()] == 64
+    assert after["fcooper_store_max_vehicles", ()] == 256
     assert after["fcooper_queue_depth", ()] == 0 and after["fcooper_in_flight_requests", ()] == 0
 
 

@@ -1,0 +1,134 @@
+"""Compute per capture slot on a busy road: one area pass against one fusion per receiver.
+
+For each fleet size in ``VEHICLES`` the ``corridor`` scenario (one test-split seed, VLP-16)
+is simulated for one capture; every car's VFF u8 upload goes through encode -> decode; then
+the slot is fused once by :func:`fcooper.area.fuse_area` (crops over the data, the edge's
+default) and once per car by :func:`fcooper.edge.fuse_and_detect` (the edge's default of the 8
+nearest neighbours), one torch thread, medians of ``REPEATS`` area passes. The road is the
+same 300 m for every size, so what grows with N is the density, not the area: the target is
+compute per slot at N = 100 within 1.5x of N = 10. Writes benchmarks/results/corridor.{md,json}
+(``--out DIR``: into DIR instead). Run: ``python benchmarks/corridor.py``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from fcooper.area import fuse_area
+from fcooper.cooperative import CooperativeDetector
+from fcooper.edge import FusionSettings, fuse_and_detect
+from fcooper.lab.machine import (
+    StepLog,
+    benchmark_options,
+    host_line,
+    machine_info,
+    run_benchmark,
+    write_results,
+)
+from fcooper.model.weights import SHIPPED_WEIGHTS, load_detector
+from fcooper.sim import SimConfig, simulate_frames
+
+# --- configuration -------------------------------------------------------------------------
+WEIGHTS = SHIPPED_WEIGHTS
+VEHICLES = "10,30,100"
+SEED = 20_000  # test split
+REPEATS = 3
+MAX_NEIGHBOURS = 8  # the edge's default for per-receiver fusion
+OUT = Path(__file__).parent / "results" / "corridor"
+# -------------------------------------------------------------------------------------------
+
+
+def _slot(args: argparse.Namespace, n: int, log: StepLog) -> dict[str, Any]:
+    loaded = load_detector(args.weights)
+    det = loaded.detector
+    coop = CooperativeDetector(det, dtype="u8", model_id=loaded.model_id)
+    settings = FusionSettings(max_neighbours=MAX_NEIGHBOURS)
+    _, frames, _ = next(iter(simulate_frames(SimConfig("corridor", n, 1, "vlp16", SEED))))
+    uploads = [coop.upload(f, "voxel") for f in frames.values()]
+    log(f"{n} vehicles: uploads")
+    times, result = [], None
+    for _ in range(args.repeats):
+        start = time.perf_counter()
+        result = fuse_area(det, uploads, settings=settings, model=loaded.model_id)
+        times.append(time.perf_counter() - start)
+    assert result is not None
+    log(f"{n} vehicles: area")
+    start = time.perf_counter()
+    for u in uploads:
+        others = [o for o in uploads if o is not u]
+        fuse_and_detect(det, u, others, settings, model=loaded.model_id)
+    receivers = time.perf_counter() - start
+    log(f"{n} vehicles: per receiver")
+    xs = [f.pose[0] for f in frames.values()]
+    return {
+        "vehicles": n,
+        "fleet_m": max(xs) - min(xs),
+        "voxels": sum(len(u.payload.features) for u in uploads),  # type: ignore[union-attr]
+        "crops": len(result.tiles),
+        "boxes": len(result.boxes),
+        "area_ms": 1e3 * statistics.median(times),
+        "area_stages_ms": {k: 1e3 * v for k, v in result.times.items()},
+        "per_receiver_ms": 1e3 * receivers,
+    }
+
+
+def main() -> None:
+    args = benchmark_options(__doc__, OUT, weights=WEIGHTS, vehicles=VEHICLES, repeats=REPEATS)
+    torch.set_num_threads(1)
+    log = StepLog("corridor")
+    rows = [_slot(args, int(n), log) for n in args.vehicles.split(",") if n]
+    info = machine_info()
+    lines = [
+        "# Compute per capture slot on a busy road (the corridor)",
+        "",
+        f"{host_line(info)}, one torch thread. Scenario `corridor`, seed {SEED}, VLP-16, one "
+        "capture, VFF u8 uploads through the codec, shipped weights. Area: one "
+        "`fuse_area` pass (crops over the data; median of "
+        f"{args.repeats}). Per receiver: one `fuse_and_detect` per car with its "
+        f"{MAX_NEIGHBOURS} nearest neighbours (one run).",
+        "",
+        "| vehicles | fleet spread m | voxels uploaded | crops | boxes | area pass ms | "
+        "per car ms | per-receiver fusions ms | ratio |",
+        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for r in rows:
+        n, area = r["vehicles"], r["area_ms"]
+        lines.append(
+            f"| {n} | {r['fleet_m']:.0f} | {r['voxels']:,} | {r['crops']} | {r['boxes']} | "
+            f"{area:.0f} | {area / n:.1f} | {r['per_receiver_ms']:.0f} | "
+            f"{r['per_receiver_ms'] / area:.1f} |"
+        )
+    stages = sorted(
+        {k for r in rows for k in r["area_stages_ms"]}, key=list(rows[-1]["area_stages_ms"]).index
+    )
+    lines += [
+        "",
+        "Stages of the area pass (ms, the last of the repeats):",
+        "",
+        "| vehicles | " + " | ".join(stages) + " |",
+        "|---:|" + "---:|" * len(stages),
+    ]
+    for r in rows:
+        cells = " | ".join(f"{r['area_stages_ms'].get(s, 0.0):.0f}" for s in stages)
+        lines.append(f"| {r['vehicles']} | {cells} |")
+    if len(rows) > 1:
+        first, last = rows[0], rows[-1]
+        lines += [
+            "",
+            f"Compute per slot at N = {last['vehicles']} is "
+            f"{last['area_ms'] / first['area_ms']:.2f}x N = {first['vehicles']} on the same road "
+            "(target <= 1.5x).",
+        ]
+    command = " ".join(["python", "benchmarks/corridor.py", *sys.argv[1:]])
+    write_results(args.out, {"machine": info, "command": command, "rows": rows}, lines)
+
+
+if __name__ == "__main__":
+    run_benchmark(main)
