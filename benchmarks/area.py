@@ -72,10 +72,11 @@ def _ap_rows(report: EvalReport) -> dict[tuple[str, str, str], float]:
 def _accuracy(
     args: argparse.Namespace, log: StepLog
 ) -> tuple[list[dict[str, object]], dict[str, object]]:
+    every = ("voxel", "spatial", "points", "boxes")  # the area path for every kind
     variants = {
         "per receiver": None,
-        "area": Area(),
-        f"area {TURN_DEG:g} deg": Area(yaw=math.radians(TURN_DEG)),
+        "area": Area(kinds=every),
+        f"area {TURN_DEG:g} deg": Area(yaw=math.radians(TURN_DEG), kinds=every),
     }
     tables = {}
     meta: dict[str, object] = {}
@@ -166,8 +167,12 @@ def main() -> None:
         "## Accuracy",
         "",
         "AP@0.7 (%), rotated BEV IoU, cooperative ground truth, every receiver in its own frame "
-        "and range; `area` is one pass over the slot's data in the world's axes, the turned "
-        f"one {TURN_DEG:g} degrees off them. Budget: within 1 point of per receiver.",
+        "and range; `area` is one pass over the slot's data in the world's axes (the roads of "
+        f"the test scenes run along them), the turned one {TURN_DEG:g} degrees off them; both "
+        "take every payload kind through the area path (the edge's default fuses VFF and late "
+        "as an area and answers SFF and raw per receiver). `none` is one vehicle alone, which "
+        "the area pass answers in its own frame: equal by construction. Budget: within 1 "
+        "point of per receiver.",
         "",
         "| mode | sensor | range | " + " | ".join(names) + " | area - per receiver |",
         "|---|---|---|" + "---:|" * (len(names) + 1),

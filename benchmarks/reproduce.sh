@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Regenerate every table and plot in benchmarks/results/ from the shipped weights.
 #
-#   bash benchmarks/reproduce.sh     # in the project's venv; about 1 h on 2 CPU cores from a
+#   bash benchmarks/reproduce.sh     # in the project's venv; about 1.5 h on 2 CPU cores from a
 #                                    # clean clone (test scenes simulated included)
 #
 # The accuracy and payload benchmarks run as two streams side by side, one torch thread each
@@ -39,6 +39,7 @@ accuracy() {
     step table1 "$PY" benchmarks/table1.py
     step robustness "$PY" benchmarks/robustness.py
     step domain "$PY" benchmarks/domain.py
+    step area "$PY" benchmarks/area.py
 }
 bytes() {
     step channels "$PY" benchmarks/channels.py
@@ -57,6 +58,7 @@ wait $b || status=1
 step edge_speed "$PY" benchmarks/edge_speed.py
 step detector_speed "$PY" benchmarks/detector_speed.py
 step end_to_end "$PY" benchmarks/end_to_end.py
+step corridor "$PY" benchmarks/corridor.py
 step load "$PY" benchmarks/load.py
 step slots "$PY" benchmarks/slots.py
 step link "$PY" benchmarks/link.py

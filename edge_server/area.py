@@ -4,9 +4,12 @@ A capture slot is the uploads captured within ``max_skew`` of its first one. Eac
 waits for the neighbours expected in its slot (:mod:`edge_server.slots`); then:
 
 1. if the slot has a fusion job that took this upload in (queued or running), the request
-   waits for it; otherwise it submits one: :func:`fcooper.area.fuse_area` over every stored
-   frame of the slot *as they are now*, on the inference pool. The first request to wake once
-   its slot is complete submits it, and the others of the slot find themselves inside it;
+   waits for it; otherwise it submits one: :func:`fcooper.area.fuse_area` over the stored
+   frames of the slot *as they are now* that are linked to it (reported positions within
+   :func:`link_m` of each other, transitively: vehicles that far apart share no feature), on
+   the inference pool. The first request of a group to wake once its slot is complete submits
+   it, and the others find themselves inside it; groups far apart (other streets of the RSU's
+   area) are separate jobs, answered each as soon as its own pass is done;
 2. the job's area result answers every request it took in (``queue``: the seconds from the
    submission to a worker taking it, the slot's stage times);
 3. on completion every vehicle of the slot gets its answer stored as its latest detections
@@ -21,12 +24,15 @@ one starts, so memory is bounded by the slots of the last few seconds.
 from __future__ import annotations
 
 import asyncio
+import math
 from collections.abc import Callable, Coroutine
 from dataclasses import dataclass, field
 from functools import partial
 from typing import Any
 
-from fcooper.area import Area, AreaAnswer, AreaResult, fuse_area
+import numpy as np
+
+from fcooper.area import Area, AreaAnswer, AreaResult, fuse_area, receptive_radius
 from fcooper.codec import WireFrame
 from fcooper.edge import FusionSettings
 from fcooper.model import Detector
@@ -34,6 +40,31 @@ from fcooper.model import Detector
 __all__ = ["AreaSlots", "SlotJob"]
 
 _KEEP_S = 5.0  # capture seconds a slot is kept after a newer one began
+
+
+def link_m(detector: Detector) -> float:
+    """Metres between two vehicles' reported positions beyond which their data cannot meet in
+    one crop: both detection ranges (half the grid's BEV diagonal each) and the receptive
+    radius between them (:func:`fcooper.area.receptive_radius`)."""
+    grid = detector.config.grid
+    half = math.hypot(*(max(abs(grid.range_min[a]), abs(grid.range_max[a])) for a in range(2)))
+    return 2 * half + receptive_radius(detector) * grid.voxel_size[0]
+
+
+def _linked(frame: WireFrame, frames: list[WireFrame], reach: float) -> list[WireFrame]:
+    """``frames`` connected to ``frame`` by steps of at most ``reach`` metres (reported
+    positions, ground plane): its group on the road, in their order."""
+    if all(f is not frame for f in frames):
+        frames = [frame, *frames]
+    xy = np.array([f.pose[:2] for f in frames])
+    group = {next(i for i, f in enumerate(frames) if f is frame)}
+    frontier = list(group)
+    while frontier:
+        steps = np.linalg.norm(xy[None, :, :] - xy[frontier][:, None, :], axis=2)  # (F, N)
+        found = set(np.flatnonzero((steps <= reach).any(axis=0)).tolist()) - group
+        group |= found
+        frontier = list(found)
+    return [frames[i] for i in sorted(group)]
 
 
 @dataclass(eq=False)  # a job is itself, whatever it holds: kept in sets by identity
@@ -47,8 +78,7 @@ class SlotJob:
 @dataclass
 class _Slot:
     anchor: float  # capture time of the slot's first upload
-    latest: SlotJob | None = None
-    jobs: int = 0
+    jobs: list[SlotJob] = field(default_factory=list)  # in submission order
     pending: set[SlotJob] = field(default_factory=set)
 
 
@@ -79,6 +109,7 @@ class AreaSlots:
         self._frames = frames
         self._stored = stored
         self._slots: list[_Slot] = []
+        self.link_m = link_m(detector)
 
     @property
     def backlog(self) -> int:
@@ -99,19 +130,19 @@ class AreaSlots:
         """``frame``'s answer from an area pass of its slot that took it in, the pass, and the
         seconds the pass waited for a worker."""
         slot = self._slot(frame.t)
-        job = slot.latest
-        if job is None or job.included.get(frame.vehicle_id) != frame.seq:
-            job = self._submit(slot)
+        mine = (j for j in reversed(slot.jobs) if j.included.get(frame.vehicle_id) == frame.seq)
+        job = next(mine, None) or self._submit(slot, frame)
         result, queued = await asyncio.shield(job.task)
         return result.answers[frame.vehicle_id], result, queued
 
-    def _submit(self, slot: _Slot) -> SlotJob:
+    def _submit(self, slot: _Slot, frame: WireFrame) -> SlotJob:
         skew = self.settings.max_skew
-        members = [f for f in self._frames() if abs(f.t - slot.anchor) <= skew]
+        stored = [f for f in self._frames() if abs(f.t - slot.anchor) <= skew]
+        members = _linked(frame, stored, self.link_m)
         work = partial(fuse_area, self.detector, members, self.area, self.settings)
         task = asyncio.ensure_future(self._run(partial(work, model=self.model)))
         job = SlotJob({f.vehicle_id: f.seq for f in members}, task)
-        slot.latest, slot.jobs = job, slot.jobs + 1
+        slot.jobs.append(job)
         slot.pending.add(job)
 
         def finished(done: asyncio.Future[tuple[AreaResult, float]]) -> None:

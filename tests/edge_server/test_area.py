@@ -70,3 +70,21 @@ async def test_kinds_and_far_vehicles_in_one_slot(edge: EdgeFactory, fleet: Flee
         spatial = (await client.get("/v1/vehicles/car1/detections")).json()
     assert answer.status_code == 200 and answer.json()["fused"] == [], answer.json()
     assert answer.json()["mode"] == "vff" and spatial["mode"] == "sff"
+
+
+@pytest.mark.asyncio
+async def test_groups_far_apart_are_passes_of_their_own(edge: EdgeFactory, fleet: Fleet) -> None:
+    async with edge(fusion="area", slot_wait=2.0) as client:
+        for vid, x in (("car0", 0.0), ("car1", 5.0), ("car2", 500.0), ("car3", 505.0)):
+            await client.post("/v1/frames", **fleet.upload(vid, 0, 0.0, x=x, seed=int(x) % 7))
+        answers = await asyncio.gather(
+            *(
+                client.post("/v1/frames", **fleet.upload(vid, 1, 1.0, x=x, seed=int(x) % 7))
+                for vid, x in (("car0", 0.0), ("car1", 5.0), ("car2", 500.0), ("car3", 505.0))
+            )
+        )
+    a, b, c, d = (r.json() for r in answers)
+    assert a["fused"] == ["car1"] and c["fused"] == ["car3"]
+    assert a["times_ms"]["rpn"] == b["times_ms"]["rpn"]  # one pass per group
+    assert c["times_ms"]["rpn"] == d["times_ms"]["rpn"]
+    assert a["times_ms"]["rpn"] != c["times_ms"]["rpn"]  # ... and two passes in the slot
