@@ -88,6 +88,13 @@ def serve_edge() -> EdgeStarter:
 HIDDEN_CARS_SEED = 20_091
 
 
+def tiny_cloud(seed: int, n: int = 3000) -> np.ndarray:
+    """A random cloud ``(n, 4)`` float32 inside the tiny preset's grid (x, y in +-14 m)."""
+    rng = np.random.default_rng(seed)
+    xyz = np.column_stack([rng.uniform(-14, 14, (n, 2)), rng.uniform(-2.5, 0.5, n)])
+    return np.column_stack([xyz, rng.uniform(0, 1, n)]).astype(np.float32)
+
+
 def neighbour_only_cars(seed: int = HIDDEN_CARS_SEED) -> tuple[dict[str, Frame], np.ndarray]:
     """``(frames, hidden)`` of a two-car scene: ``hidden (H, 7)`` the cars that the neighbour
     ``car1`` hit 20+ times and the receiver ``car0`` not at all, in car0's LiDAR frame, inside the

@@ -10,7 +10,6 @@ from pathlib import Path
 from typing import Any
 
 import httpx
-import numpy as np
 import pytest
 import torch
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
@@ -23,6 +22,8 @@ from fcooper.model import Detector, get_preset
 from fcooper.model.weights import LoadedWeights, load_detector, save_weights
 from fcooper.signing import generate_keys, load_private_key, upload_headers
 from fcooper.vehicle import extract
+
+from ..conftest import tiny_cloud
 
 VEHICLES = ("car0", "car1", "car2", "car3")
 
@@ -61,13 +62,6 @@ def keys(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, Ed25
     return enrolled, private
 
 
-def cloud(seed: int, n: int = 3000) -> np.ndarray:
-    """A random cloud inside the tiny grid (x, y in +-14 m)."""
-    rng = np.random.default_rng(seed)
-    xyz = np.column_stack([rng.uniform(-14, 14, (n, 2)), rng.uniform(-2.5, 0.5, n)])
-    return np.column_stack([xyz, rng.uniform(0, 1, n)]).astype(np.float32)
-
-
 @dataclass
 class Fleet:
     """Builds signed uploads of the tiny model for enrolled vehicles."""
@@ -77,9 +71,11 @@ class Fleet:
     _payloads: dict[tuple[str, int], Payload] = field(default_factory=dict)
 
     def payload(self, kind: str = "voxel", seed: int = 0) -> Payload:
-        """The tiny detector's ``kind`` payload of :func:`cloud` ``(seed)`` (computed once)."""
+        """The tiny detector's ``kind`` payload of :func:`tiny_cloud` ``(seed)`` (computed once)."""
         if (kind, seed) not in self._payloads:
-            self._payloads[kind, seed] = extract(self.loaded.detector, cloud(seed), kind).payload
+            self._payloads[kind, seed] = extract(
+                self.loaded.detector, tiny_cloud(seed), kind
+            ).payload
         return self._payloads[kind, seed]
 
     def frame(

@@ -18,6 +18,8 @@ from fcooper.model.weights import SHIPPED_WEIGHTS, load_detector
 from fcooper.sim import SimConfig, simulate_frames
 from fcooper.vehicle import extract
 
+from ..conftest import tiny_cloud
+
 MODEL = "tiny:test"
 KINDS = ("voxel", "spatial", "points", "boxes")
 
@@ -29,12 +31,6 @@ def det() -> Detector:
     return Detector(replace(get_preset("tiny"), score_threshold=0.0)).eval()
 
 
-def _cloud(seed: int) -> np.ndarray:
-    rng = np.random.default_rng(seed)
-    xyz = np.column_stack([rng.uniform(-14, 14, (3000, 2)), rng.uniform(-2.5, 0.5, 3000)])
-    return np.column_stack([xyz, rng.uniform(0, 1, 3000)]).astype(np.float32)
-
-
 def _upload(
     det: Detector,
     vid: str,
@@ -44,7 +40,7 @@ def _upload(
     seed: int = 0,
     sigma: tuple[float, float] | None = None,
 ) -> WireFrame:
-    payload = extract(det, _cloud(seed), kind).payload
+    payload = extract(det, tiny_cloud(seed), kind).payload
     return WireFrame(vid, 0, 0.0, (x, 0.0, 1.7, 0.0, 0.0, yaw), MODEL, payload, sigma)
 
 

@@ -16,7 +16,7 @@ from fcooper.model import Detector, get_preset
 from fcooper.model.weights import SHIPPED_WEIGHTS, load_detector
 from fcooper.vehicle import extract
 
-from ..conftest import neighbour_only_cars
+from ..conftest import neighbour_only_cars, tiny_cloud
 
 MODEL = "tiny:test"
 
@@ -28,12 +28,6 @@ def det() -> Detector:
     return Detector(replace(get_preset("tiny"), score_threshold=0.0)).eval()
 
 
-def _cloud(seed: int) -> np.ndarray:
-    rng = np.random.default_rng(seed)
-    xyz = np.column_stack([rng.uniform(-14, 14, (3000, 2)), rng.uniform(-2.5, 0.5, 3000)])
-    return np.column_stack([xyz, rng.uniform(0, 1, 3000)]).astype(np.float32)
-
-
 def _upload(
     det: Detector,
     vid: str,
@@ -43,12 +37,12 @@ def _upload(
     sigma: tuple[float, float] | None = None,
     seed: int = 0,
 ) -> WireFrame:
-    payload = extract(det, _cloud(seed), kind).payload
+    payload = extract(det, tiny_cloud(seed), kind).payload
     return WireFrame(vid, 0, t, (x, 0.0, 1.7, 0.0, 0.0, 0.3), MODEL, payload, sigma)
 
 
 def test_alone_it_is_the_detector(det: Detector) -> None:
-    cloud = torch.from_numpy(_cloud(0))
+    cloud = torch.from_numpy(tiny_cloud(0))
     with torch.no_grad():
         expected = det([cloud])[0]
     for kind in ("voxel", "spatial", "points"):
