@@ -105,10 +105,6 @@ def _rounded(values: npt.NDArray[np.floating] | torch.Tensor) -> list[Any]:
     return rounded
 
 
-def area_of(settings: EdgeSettings) -> Area:
-    return Area(settings.area_origin, float(np.radians(settings.area_yaw)))
-
-
 def _result(frame: WireFrame, result: EdgeResult, seconds: dict[str, float]) -> FrameResult:
     det = result.detections
     seen_by = [list(s) for s in result.seen_by] if isinstance(result, AreaAnswer) else None
@@ -155,7 +151,7 @@ class FramePipeline:
         if settings.fusion == "area":
             self.area = AreaSlots(
                 model.loaded.detector,
-                area_of(settings),
+                Area(settings.area_origin, float(np.radians(settings.area_yaw))),
                 self.fusion,
                 model.model_id,
                 pool.run,

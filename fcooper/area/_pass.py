@@ -66,8 +66,9 @@ class AreaResult:
              ``c`` of uploads (``(c, i, j)``: a tile of a cluster too long for one crop).
     answers: per vehicle id, its :class:`AreaAnswer`.
     times:   seconds per stage over the slot: ``place``, then the tiles' ``fuse``, ``middle``
-             (VFF, raw), ``voxelize``/``vfe`` (raw), ``rpn``, ``nms``, ``refine``, then
-             ``dedup`` and ``answer``.
+             (VFF, raw), ``voxelize``/``vfe`` (raw), ``rpn``, ``nms``, ``refine``, ``shift``
+             (VFF, SFF), then ``dedup``, ``answer`` and ``per_receiver`` (the vehicles
+             answered per receiver, when there are any).
     """
 
     boxes: npt.NDArray[np.float64]
@@ -127,16 +128,17 @@ def fuse_area(
     seen: list[tuple[str, ...]] = []
     answers: dict[str, AreaAnswer] = {}
     ran: list[TileName] = []
+    apart: list[WireFrame] = []  # answered in their own frame, alone
     for kind in dict.fromkeys(f.kind for f in joined):
         group = [f for f in joined if f.kind == kind]
         kind_boxes, kind_scores, tiles, shared, isolated = _pass(detector, group, area, clock)
-        alone += [f for f in isolated if not any(f is a for a in alone)]
+        apart += [f for f in isolated if not any(f is a for a in alone)]
         ran += [t for t in tiles if t not in ran]
         poses = [pose_to_matrix(np.asarray(f.pose)) for f in group]
         with clock.stage("answer"):
             kind_seen = _seen_by(kind_boxes, group, poses, detector)
             for frame, T_world_r in zip(group, poses, strict=True):
-                if any(frame is f for f in alone):
+                if any(frame is f for f in (*alone, *apart)):
                     continue
                 answers[frame.vehicle_id] = _answer(
                     detector, frame, T_world_r, kind_boxes, kind_scores, kind_seen, group, shared
@@ -144,8 +146,8 @@ def fuse_area(
         boxes.append(kind_boxes)
         scores.append(kind_scores)
         seen += kind_seen
-    for frame in alone:  # per receiver, with the others of its kind
-        others = [f for f in uploads if f is not frame]
+    for frame in (*alone, *apart):  # per receiver: with the others, or alone if apart
+        others = [] if any(frame is f for f in apart) else [f for f in uploads if f is not frame]
         with clock.stage("per_receiver"):
             result = fuse_and_detect(detector, frame, others, settings, model=model)
         answers[frame.vehicle_id] = AreaAnswer(**vars(result))
