@@ -41,6 +41,8 @@ VEHICLES = "10,30,100"
 SEED = 20_000  # test split
 REPEATS = 3
 MAX_NEIGHBOURS = 8  # the edge's default for per-receiver fusion
+STAGES = ("place", "fuse", "middle", "rpn", "nms", "refine", "shift", "dedup", "answer")
+STAGES += ("per_receiver",)  # the cars answered alone (apart from every other)
 OUT = Path(__file__).parent / "results" / "corridor"
 # -------------------------------------------------------------------------------------------
 
@@ -105,9 +107,8 @@ def main() -> None:
             f"{area:.0f} | {area / n:.1f} | {r['per_receiver_ms']:.0f} | "
             f"{r['per_receiver_ms'] / area:.1f} |"
         )
-    stages = sorted(
-        {k for r in rows for k in r["area_stages_ms"]}, key=list(rows[-1]["area_stages_ms"]).index
-    )
+    ran = {k for r in rows for k in r["area_stages_ms"]}
+    stages = [s for s in STAGES if s in ran] + sorted(ran - set(STAGES))
     lines += [
         "",
         "Stages of the area pass (ms, the last of the repeats):",
