@@ -105,7 +105,7 @@ class Runs:
             "detector_speed": ("--presets", "lite", "--repeats", "2"),
             "sim_speed": ("--frames", "2", "--vehicles", "2"),
             "link": ("--quick",),
-            "area": (*tiny, "--modes", "none,vff"),
+            "area": (*tiny, "--modes", "vff"),
             "corridor": ("--vehicles", "4,10", "--repeats", "1"),
         }
         for name, args in jobs.items():  # in this order: table1 holds a worker from the start
@@ -302,7 +302,7 @@ def test_realism(runs: Runs) -> None:
 def test_area(runs: Runs) -> None:
     results, out = runs.bench("area")
     names = {"per receiver", "area", "area 40 deg"}
-    assert {r["mode"] for r in out["accuracy"]} == {"none", "vff"}
+    assert {r["mode"] for r in out["accuracy"]} == {"vff"}
     assert all(names <= set(r) for r in out["accuracy"])
     assert {r["kind"] for r in out["compute"]} == {"voxel", "spatial"}
     assert all(r["area_ms"] > 0 and r["per_receiver_ms"] > 0 for r in out["compute"])

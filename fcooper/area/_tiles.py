@@ -59,7 +59,7 @@ class Area:
     kinds:   the payload kinds fused as an area; the others are answered per receiver. VFF
              and late fusion are there by default: on the test split an area pass (aligned
              axes) came within 1.6 points of per-receiver AP@0.7 near and 2-4 above it far,
-             while SFF lost 5-7 points near and raw 1-5 (benchmarks/results/area.md).
+             while SFF lost 5-7 points near and raw 1-22 (benchmarks/results/area.md).
     """
 
     origin: tuple[float, float] = (0.0, 0.0)
