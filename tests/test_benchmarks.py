@@ -313,8 +313,9 @@ def test_area(runs: Runs) -> None:
 def test_corridor(runs: Runs) -> None:
     results, out = runs.bench("corridor")
     assert [r["vehicles"] for r in out["rows"]] == [4, 10]
-    for r in out["rows"]:
-        assert r["fleet_m"] > 250 and r["crops"] >= 1 and r["area_ms"] > 0
+    four, ten = out["rows"]  # four cars 100 m apart are each alone; ten share crops
+    assert four["crops"] == 0 and "per_receiver" in four["area_stages_ms"]
+    assert ten["crops"] >= 1 and all(r["fleet_m"] > 250 and r["area_ms"] > 0 for r in out["rows"])
     assert "N = 10 is" in (results / "corridor.md").read_text()
 
 
