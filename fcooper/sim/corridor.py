@@ -37,6 +37,8 @@ from fcooper.sim.roads import LANE_W
 from fcooper.sim.scenario import DEFAULT_RADIUS_M, Scenario
 from fcooper.sim.scenery import Prop, fence, ground, hedge, lifted, picket_fence, wall
 from fcooper.sim.streets import (
+    CITY_MIX,
+    PARKED_MIX,
     Bank,
     Fleet,
     Line,
@@ -57,8 +59,6 @@ __all__ = ["MIN_LENGTH_M", "corridor"]
 
 #: The fleet's section is at least this long (metres along x).
 MIN_LENGTH_M = 300.0
-_CITY_MIX = {"car": 0.82, "van": 0.12, "truck": 0.06}
-_PARKED_MIX = {"car": 0.88, "van": 0.12}
 # Centre to centre of two connected cars in one lane: the longest connected car (5.5 m) + 0.5 m.
 _MIN_SPACING_M = 6.0
 
@@ -76,7 +76,7 @@ def corridor(config: SimConfig, rng: np.random.Generator) -> Scenario:
     ]
     fleet = Fleet(_members(config, rng, lanes, n_lanes), config.duration_s)
     ids = id_source()
-    tracks = lane_traffic(lanes, fleet, rng, _CITY_MIX, ids)
+    tracks = lane_traffic(lanes, fleet, rng, CITY_MIX, ids)
 
     x0, x1, _, _ = fleet.extent(DEFAULT_RADIUS_M)
     gx0, gx1 = x0 - 50.0, x1 + 50.0
@@ -139,7 +139,7 @@ def _parked(
     """The parallel-parked row along the kerb ``kerb`` m from ``line``, over ``span`` (metres
     along it): bumper gaps 0.3-3 m, none in front of a driveway; facing the side's traffic."""
     heading = 0.0 if line.side < 0 else np.pi
-    classes, probs = list(_PARKED_MIX), np.array(list(_PARKED_MIX.values()))
+    classes, probs = list(PARKED_MIX), np.array(list(PARKED_MIX.values()))
     tracks: list[Track] = []
     s = span[0] + float(rng.uniform(0.0, 3.0))
     while True:

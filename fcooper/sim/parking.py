@@ -35,6 +35,7 @@ from fcooper.sim.scenery import (
     tree,
 )
 from fcooper.sim.streets import (
+    PARKED_MIX,
     Bank,
     Fleet,
     Line,
@@ -53,7 +54,6 @@ __all__ = ["parking_lot"]
 
 STALL_W, STALL_D, AISLE_W = 2.6, 5.5, 7.0
 _ISLAND_EVERY = 12  # stalls between planted islands
-_PARKED_MIX = {"car": 0.88, "van": 0.12}
 _LOT_MARGIN_M = 70.0  # lot extends this far past the fleet's whole path, east and west
 _KERB_GAP_M = 0.3  # from the stalls' ends to the kerb of the lot's long sides
 
@@ -82,8 +82,8 @@ def _parked(
     occupancy = rng.uniform(0.7, 0.95)
     tracks: list[Track] = []
     props: list[Prop] = []
-    classes = list(_PARKED_MIX)
-    probs = np.array(list(_PARKED_MIX.values()))
+    classes = list(PARKED_MIX)
+    probs = np.array(list(PARKED_MIX.values()))
     for edge, into in rows:
         for k in range(int((x1 - x0) // STALL_W)):
             x = x0 + (k + 0.5) * STALL_W

@@ -41,6 +41,7 @@ from fcooper.sim.scenery import (
     traffic_light,
 )
 from fcooper.sim.streets import (
+    CITY_MIX,
     Bank,
     Fleet,
     Line,
@@ -59,7 +60,6 @@ __all__ = ["intersection", "multi_lane"]
 
 LANE_W = 3.5
 _ROAD_MIX = {"car": 0.75, "van": 0.12, "truck": 0.13}
-_CITY_MIX = {"car": 0.82, "van": 0.12, "truck": 0.06}
 
 
 def _right_of(heading: float, offset: float) -> tuple[float, float]:
@@ -145,7 +145,7 @@ def intersection(config: SimConfig, rng: np.random.Generator) -> Scenario:
         members.append(Member(vid, Fleet.car(rng), arms[arm][k], float(s0)))
     fleet = Fleet(tuple(members), config.duration_s)
     lanes = [lane for arm_lanes in arms for lane in arm_lanes]
-    tracks = lane_traffic(lanes, fleet, rng, _CITY_MIX)
+    tracks = lane_traffic(lanes, fleet, rng, CITY_MIX)
 
     x0, x1, y0, y1 = fleet.extent(DEFAULT_RADIUS_M)
     reach = max(abs(x0), abs(x1), abs(y0), abs(y1))

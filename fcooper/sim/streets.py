@@ -42,6 +42,8 @@ from fcooper.sim.traffic import Lane, Track, fill_lane
 from fcooper.sim.vehicles import VehicleShape, sample_vehicle
 
 __all__ = [
+    "CITY_MIX",
+    "PARKED_MIX",
     "Bank",
     "Fleet",
     "Line",
@@ -57,6 +59,11 @@ __all__ = [
     "street_clutter",
     "verge",
 ]
+
+#: Vehicle classes of city-street traffic and their shares.
+CITY_MIX = {"car": 0.82, "van": 0.12, "truck": 0.06}
+#: Classes of parked vehicles (lots and kerbside rows) and their shares.
+PARKED_MIX = {"car": 0.88, "van": 0.12}
 
 #: Connected cars stay lower than this so the 1.73 m roof LiDAR clears their own roof.
 _CONNECTED_MAX_HEIGHT_M = 1.55
