@@ -78,6 +78,9 @@ def vff_connections(
     moved = centres @ T[:3, :3].T + T[:3, 3]  # (V, 3) receiver frame
     u = (moved - lo) / size  # continuous voxel coordinate
     base = torch.floor(u).long()
+    if tol <= 0:  # case (a) only: the voxel the centre falls in
+        inside = ((base >= 0) & (base < dims)).all(dim=1)
+        return torch.nonzero(inside)[:, 0], base[inside]
     frac = u - base
     t = torch.as_tensor(tol, dtype=torch.float64, device=device) / size  # tol in voxel units
     step = torch.where(frac < t, -1, torch.where(frac > 1 - t, 1, 0))  # (V, 3) in {-1, 0, 1}

@@ -51,26 +51,44 @@ def _subset(frame: WireFrame, index: npt.NDArray[np.int64]) -> object:
     return fusion_input(payload)  # a BEV map is warped cell by cell: the tile picks its cells
 
 
-def _offsets(
-    elements: Sequence[tuple[npt.NDArray[np.float64], Matrix]], grid: VoxelGrid
-) -> torch.Tensor:
+def _placed_voxels(
+    members: Sequence[tuple[VoxelFeatures, npt.NDArray[np.float64], npt.NDArray[np.int64]]],
+    grid: VoxelGrid,
+) -> VoxelFeatures:
+    """Every member's voxels ``index`` in the tile's ``grid``, by where their centres moved:
+    ``(table, xyz (E, 3) tile frame, index (E,))`` per upload, the centres those of
+    ``table``'s rows ``index``. One table, in member order, duplicates kept (VFF with
+    ``tol = 0`` merges them by maxout: each voxel lands in the one cell its centre falls in);
+    voxels outside the grid are left out."""
+    lo = np.array(grid.range_min)
+    size = np.array(grid.voxel_size)
+    dims = np.array(grid.grid_size)
+    coords, rows = [], []
+    for table, xyz, index in members:
+        cells = np.floor((xyz - lo) / size).astype(np.int64)
+        inside = ((cells >= 0) & (cells < dims)).all(axis=1)
+        coords.append(cells[inside])
+        rows.append(table.features[torch.from_numpy(index[inside])])
+    placed = torch.from_numpy(np.concatenate(coords)) if coords else torch.zeros((0, 3)).long()
+    features = torch.cat(rows) if rows else torch.zeros((0, 0))
+    return VoxelFeatures(placed, grid.keys(placed), features)
+
+
+def _offsets(xy: npt.NDArray[np.float64], grid: VoxelGrid) -> torch.Tensor:
     """Where the moved features truly lie against the cells they were put in: ``(3, ny, nx)``
     the summed x, y offsets (m, tile frame) and the count per cell of ``grid``, over every
-    upload's elements ``(E, 3)`` (its LiDAR frame) with their ``T_tile_s``. A voxel or cell
-    lands in the cell its moved centre falls in, up to half a cell from where it was seen."""
+    moved element's ``xy (E, 2)`` (tile frame). A voxel or cell lands in the cell its moved
+    centre falls in, up to half a cell from where it was seen."""
     nx, ny, _ = grid.grid_size
     lo = np.array(grid.range_min[:2])
     size = np.array(grid.voxel_size[:2])
-    sums = np.zeros((3, ny * nx))
-    for positions, T in elements:
-        xy = transform_points(positions, T)[:, :2]
-        cells = np.floor((xy - lo) / size).astype(np.int64)
-        ok = (cells[:, 0] >= 0) & (cells[:, 0] < nx) & (cells[:, 1] >= 0) & (cells[:, 1] < ny)
-        delta = xy[ok] - (lo + (cells[ok] + 0.5) * size)
-        flat = cells[ok, 1] * nx + cells[ok, 0]
-        for axis in range(2):
-            np.add.at(sums[axis], flat, delta[:, axis])
-        np.add.at(sums[2], flat, 1.0)
+    cells = np.floor((xy - lo) / size).astype(np.int64)
+    ok = (cells[:, 0] >= 0) & (cells[:, 0] < nx) & (cells[:, 1] >= 0) & (cells[:, 1] < ny)
+    delta = xy[ok] - (lo + (cells[ok] + 0.5) * size)
+    flat = cells[ok, 1] * nx + cells[ok, 0]
+    sums = np.stack(
+        [np.bincount(flat, w, minlength=ny * nx) for w in (delta[:, 0], delta[:, 1], None)]
+    )
     return torch.from_numpy(sums.reshape(3, ny, nx))
 
 

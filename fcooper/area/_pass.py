@@ -13,6 +13,7 @@ import torch
 from fcooper.area._features import (
     _empty_input,
     _offsets,
+    _placed_voxels,
     _positions,
     _seen_by,
     _shifted,
@@ -38,6 +39,7 @@ from fcooper.edge import (
     finish,
     fuse,
     fuse_and_detect,
+    fusion_input,
     pose_trusted,
 )
 from fcooper.geometry import invert, pose_to_matrix, transform_boxes, transform_points
@@ -202,10 +204,11 @@ def _pass(
             [],
         )
     with clock.stage("place"):
-        places = [
-            transform_points(_positions(f, detector), T)[:, :2]
+        elements: list[Matrix] = [
+            transform_points(_positions(f, detector), T).astype(np.float64)
             for f, T in zip(group, links, strict=True)
-        ]
+        ]  # (E, 3) each upload's elements in the area frame
+        places = [e[:, :2] for e in elements]
         clusters = _clusters(detector, places) if area.tile_cells is None else []
         isolated = [group[c[0]] for c in clusters if len(c) == 1]
         plans = _plans(detector, area, places, [c for c in clusters if len(c) > 1])
@@ -213,6 +216,10 @@ def _pass(
         for plan in plans:
             for n, _ in plan.members:
                 shared[group[n].vehicle_id].add(plan.name)
+        # VFF with tol 0 puts a voxel in the one cell its centre falls in: every upload's
+        # voxels are placed at once by their moved centres (the same cells VFF would pick)
+        placed = kind == "voxel" and area.tol == 0
+        tables = [fusion_input(f.payload) for f in group] if placed else []
     boxes: list[Matrix] = []
     scores: list[npt.NDArray[np.float64]] = []
     owner: list[npt.NDArray[np.int64]] = []
@@ -220,10 +227,20 @@ def _pass(
     for t, plan in enumerate(plans):
         lattice, key, members = plan.lattice, plan.key, plan.members
         tile_det = tile_detector(detector, lattice.cells)
+        tile_grid = tile_det.config.grid
         cx, cy = lattice.centre(key)
         T_area_tile = pose_to_matrix(np.array([cx, cy, 0.0, 0.0, 0.0, 0.0]))
         T_tile_area = invert(T_area_tile)
-        senders = [(_subset(group[n], index), T_tile_area @ links[n]) for n, index in members]
+        centre = np.array([cx, cy, 0.0])
+        if placed:
+            with clock.stage("fuse"):
+                table = _placed_voxels(
+                    [(tables[n], elements[n][index] - centre, index) for n, index in members],
+                    tile_grid,
+                )
+            senders: list[tuple[object, Matrix]] = [(table, np.eye(4))]
+        else:
+            senders = [(_subset(group[n], index), T_tile_area @ links[n]) for n, index in members]
         spatial = fuse(
             tile_det,
             kind,
@@ -231,23 +248,20 @@ def _pass(
             senders,
             tol=area.tol,
             clock=clock,
-            sender_grid=cfg.grid,
+            sender_grid=tile_grid if placed else cfg.grid,
         )
         sensors = torch.tensor(np.array([(T_tile_area @ links[n])[:2, 3] for n, _ in members]))
         found = finish(tile_det, spatial, clock, sensors)
         local = found.boxes.double().cpu().numpy()
         if kind in ("voxel", "spatial"):
             with clock.stage("shift"):
-                elements = [
-                    (
-                        _positions(group[n], detector)[index if kind == "voxel" else slice(None)],
-                        T_tile_area @ links[n],
-                    )
-                    for n, index in members
-                ]
-                local = _shifted(
-                    local, _offsets(elements, tile_det.config.grid), tile_det.config.grid
+                xy = np.concatenate(
+                    [
+                        (elements[n][index] if kind == "voxel" else elements[n])[:, :2]
+                        for n, index in members
+                    ]
                 )
+                local = _shifted(local, _offsets(xy - centre[:2], tile_grid), tile_grid)
         keep, seam = _keep_mask(local, key, lattice, plan.ran)
         boxes.append(transform_boxes(local[keep], T_world_area @ T_area_tile))
         scores.append(found.scores.double().cpu().numpy()[keep])

@@ -274,6 +274,27 @@ def _tile_members(
     return {k: np.sort(np.concatenate(v)) for k, v in members.items()}
 
 
+def _members_by_upload(
+    places: Sequence[npt.NDArray[np.floating]],
+    uploads: Sequence[int],
+    lattice: _Lattice,
+    bounds: tuple[int, int, int, int] | None,
+) -> dict[TileKey, list[tuple[int, npt.NDArray[np.int64]]]]:
+    """:func:`_tile_members` of the elements of ``uploads`` (indices into ``places``), in one
+    call over all of them: per tile, ``(upload, its element indices)`` in upload order."""
+    starts = np.cumsum([0, *(len(places[n]) for n in uploads)])
+    every = np.concatenate([places[n] for n in uploads]) if uploads else np.zeros((0, 2))
+    members: dict[TileKey, list[tuple[int, npt.NDArray[np.int64]]]] = {}
+    for key, index in _tile_members(every, lattice, bounds).items():
+        cut = np.searchsorted(index, starts)  # index is sorted: each upload's run
+        members[key] = [
+            (n, index[a:b] - starts[u])
+            for u, (n, a, b) in enumerate(zip(uploads, cut[:-1], cut[1:], strict=True))
+            if b > a
+        ]
+    return members
+
+
 def _bounds(area: Area, lattice: _Lattice) -> tuple[int, int, int, int] | None:
     """The lattice indices ``(i0, j0, i1, j1)`` of the tiles whose core meets the extent."""
     if area.extent is None:
@@ -369,11 +390,7 @@ def _plans(
                 detector, strips, places, cluster, c, _strip_bounds(lattice, strips)
             )
             continue
-        inside = [
-            (n, index)
-            for n in cluster
-            for index in _tile_members(places[n], lattice, (0, 0, 0, 0)).values()
-        ]
+        inside = _members_by_upload(places, cluster, lattice, (0, 0, 0, 0)).get((0, 0), [])
         if inside:
             plans.append(_Plan(lattice, (0, 0), inside, frozenset({(0, 0)}), (c,)))
     return plans
@@ -419,10 +436,7 @@ def _lattice_plans(
 ) -> list[_Plan]:
     """The tiles of ``lattice`` within ``bounds`` that hold data of ``uploads``, named
     ``(i, j)``, or ``(cluster, i, j)`` for the strips of a cluster too large for one crop."""
-    members: dict[TileKey, list[tuple[int, npt.NDArray[np.int64]]]] = {}
-    for n in uploads:
-        for key, index in _tile_members(places[n], lattice, bounds).items():
-            members.setdefault(key, []).append((n, index))
+    members = _members_by_upload(places, uploads, lattice, bounds)
     ran = frozenset(members)
     prefix = () if cluster is None else (cluster,)
     return [_Plan(lattice, k, members[k], ran, (*prefix, *k)) for k in sorted(members)]

@@ -90,6 +90,19 @@ def test_half_a_voxel_off_the_lattice_is_moved_back(det: Detector) -> None:
     np.testing.assert_allclose(ours.numpy(), kept[match].numpy(), atol=1e-4)
 
 
+def test_voxels_placed_at_once_are_vff_per_sender(det: Detector) -> None:
+    """With tol 0 the pass places every upload's voxels in one step by their moved centres;
+    VFF sender by sender (a tol too small to reach a neighbour takes that path) gives the
+    same tile and so the same boxes."""
+    uploads = [_upload(det, f"car{k}", "voxel", x=6.0 * k, yaw=0.2 * k, seed=k) for k in range(3)]
+    area = Area(origin=(0.7, -0.3), yaw=0.1)
+    once = fuse_area(det, uploads, area, model=MODEL)
+    each = fuse_area(det, uploads, replace(area, tol=1e-9), model=MODEL)
+    assert len(once.boxes) > 0 and once.tiles == each.tiles
+    np.testing.assert_array_equal(once.boxes, each.boxes)
+    np.testing.assert_array_equal(once.scores, each.scores)
+
+
 def _scene() -> list[WireFrame]:
     """Three VLP-16 vehicles of a test-split road, VFF u8 through the wire, shipped weights."""
     loaded = load_detector(SHIPPED_WEIGHTS)

@@ -59,6 +59,10 @@ def test_cases_a_b_c_d_connect_1_2_4_8_voxels() -> None:
     # Outside the tolerance: one voxel only.
     _, target = vff_connections(coords, _shift(3.35, 3.0, 3.0), GRID, tol=0.1)
     assert target.tolist() == [[3, 3, 3]]
+    # tol 0: the voxel the centre falls in, however near a boundary; outside the grid dropped.
+    many = torch.tensor([[0, 0, 0], [7, 0, 0]])
+    source, target = vff_connections(many, _shift(3.45, 2.55, -0.45), GRID, tol=0.0)
+    assert source.tolist() == [0] and target.tolist() == [[3, 3, 0]]
 
 
 def test_sender_maxout_into_every_connected_voxel() -> None:
