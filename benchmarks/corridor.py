@@ -6,8 +6,10 @@ the slot is fused once by :func:`fcooper.area.fuse_area` (crops over the data, t
 default) and once per car by :func:`fcooper.edge.fuse_and_detect` (the edge's default of the 8
 nearest neighbours), one torch thread, medians of ``REPEATS`` area passes. The road is the
 same 300 m for every size, so what grows with N is the density, not the area: the target is
-compute per slot at N = 100 within 1.5x of N = 10. Writes benchmarks/results/corridor.{md,json}
-(``--out DIR``: into DIR instead). Run: ``python benchmarks/corridor.py``.
+compute per slot at N = 100 within 1.5x of N = 10. The area passes of the sizes run in
+turns (repeat after repeat), so that the host's drift falls on each alike. Writes
+benchmarks/results/corridor.{md,json} (``--out DIR``: into DIR instead). Run:
+``python benchmarks/corridor.py``.
 """
 
 from __future__ import annotations
@@ -21,7 +23,8 @@ from typing import Any
 
 import torch
 
-from fcooper.area import fuse_area
+from fcooper.area import AreaResult, fuse_area
+from fcooper.codec import WireFrame
 from fcooper.cooperative import CooperativeDetector
 from fcooper.edge import FusionSettings, fuse_and_detect
 from fcooper.lab.machine import (
@@ -39,53 +42,84 @@ from fcooper.sim import SimConfig, simulate_frames
 WEIGHTS = SHIPPED_WEIGHTS
 VEHICLES = "10,30,100"
 SEED = 20_000  # test split
-REPEATS = 3
+REPEATS = 7
 MAX_NEIGHBOURS = 8  # the edge's default for per-receiver fusion
-STAGES = ("place", "fuse", "middle", "rpn", "nms", "refine", "shift", "dedup", "answer")
+STAGES: tuple[str, ...] = (
+    "place",
+    "fuse",
+    "middle",
+    "rpn",
+    "nms",
+    "refine",
+    "shift",
+    "dedup",
+    "answer",
+)
 STAGES += ("per_receiver",)  # the cars answered alone (apart from every other)
 OUT = Path(__file__).parent / "results" / "corridor"
 # -------------------------------------------------------------------------------------------
 
 
-def _slot(args: argparse.Namespace, n: int, log: StepLog) -> dict[str, Any]:
-    loaded = load_detector(args.weights)
-    det = loaded.detector
-    coop = CooperativeDetector(det, dtype="u8", model_id=loaded.model_id)
-    settings = FusionSettings(max_neighbours=MAX_NEIGHBOURS)
+def _uploads(det: Any, model_id: str, n: int) -> tuple[list[WireFrame], list[float]]:
+    """One capture of ``n`` cars on the corridor: their VFF u8 uploads and x positions."""
+    coop = CooperativeDetector(det, dtype="u8", model_id=model_id)
     _, frames, _ = next(iter(simulate_frames(SimConfig("corridor", n, 1, "vlp16", SEED))))
-    uploads = [coop.upload(f, "voxel") for f in frames.values()]
-    log(f"{n} vehicles: uploads")
-    times, result = [], None
+    return [coop.upload(f, "voxel") for f in frames.values()], [f.pose[0] for f in frames.values()]
+
+
+def _rows(args: argparse.Namespace, log: StepLog) -> list[dict[str, Any]]:
+    """Per fleet size: the area pass (``repeats`` runs taken in turns across the sizes, so
+    that the host's drift over the run falls on every size alike; medians) and one
+    ``fuse_and_detect`` per car."""
+    loaded = load_detector(args.weights)
+    det, model = loaded.detector, loaded.model_id
+    settings = FusionSettings(max_neighbours=MAX_NEIGHBOURS)
+    sizes = [int(n) for n in args.vehicles.split(",") if n]
+    slots = {n: _uploads(det, model, n) for n in sizes}
+    log("uploads")
+    runs: dict[int, list[AreaResult]] = {n: [] for n in sizes}
+    times: dict[int, list[float]] = {n: [] for n in sizes}
+    fuse_area(det, slots[sizes[0]][0], settings=settings, model=model)  # warm-up
     for _ in range(args.repeats):
+        for n in sizes:
+            start = time.perf_counter()
+            runs[n].append(fuse_area(det, slots[n][0], settings=settings, model=model))
+            times[n].append(time.perf_counter() - start)
+    log("area passes")
+    rows = []
+    for n in sizes:
+        uploads, xs = slots[n]
         start = time.perf_counter()
-        result = fuse_area(det, uploads, settings=settings, model=loaded.model_id)
-        times.append(time.perf_counter() - start)
-    assert result is not None
-    log(f"{n} vehicles: area")
-    start = time.perf_counter()
-    for u in uploads:
-        others = [o for o in uploads if o is not u]
-        fuse_and_detect(det, u, others, settings, model=loaded.model_id)
-    receivers = time.perf_counter() - start
-    log(f"{n} vehicles: per receiver")
-    xs = [f.pose[0] for f in frames.values()]
-    return {
-        "vehicles": n,
-        "fleet_m": max(xs) - min(xs),
-        "voxels": sum(len(u.payload.features) for u in uploads),  # type: ignore[union-attr]
-        "crops": len(result.tiles),
-        "boxes": len(result.boxes),
-        "area_ms": 1e3 * statistics.median(times),
-        "area_stages_ms": {k: 1e3 * v for k, v in result.times.items()},
-        "per_receiver_ms": 1e3 * receivers,
-    }
+        for u in uploads:
+            others = [o for o in uploads if o is not u]
+            fuse_and_detect(det, u, others, settings, model=model)
+        receivers = time.perf_counter() - start
+        log(f"{n} vehicles: per receiver")
+        result = runs[n][-1]
+        stages = {k for r in runs[n] for k in r.times}
+        rows.append(
+            {
+                "vehicles": n,
+                "fleet_m": max(xs) - min(xs),
+                "voxels": sum(len(u.payload.features) for u in uploads),  # type: ignore[union-attr]
+                "crops": len(result.tiles),
+                "boxes": len(result.boxes),
+                "area_ms": 1e3 * statistics.median(times[n]),
+                "area_runs_ms": [1e3 * t for t in times[n]],
+                "area_stages_ms": {
+                    k: 1e3 * statistics.median(r.times.get(k, 0.0) for r in runs[n]) for k in stages
+                },
+                "per_receiver_ms": 1e3 * receivers,
+            }
+        )
+    return rows
 
 
 def main() -> None:
     args = benchmark_options(__doc__, OUT, weights=WEIGHTS, vehicles=VEHICLES, repeats=REPEATS)
     torch.set_num_threads(1)
     log = StepLog("corridor")
-    rows = [_slot(args, int(n), log) for n in args.vehicles.split(",") if n]
+    rows = _rows(args, log)
     info = machine_info()
     lines = [
         "# Compute per capture slot on a busy road (the corridor)",
@@ -93,7 +127,8 @@ def main() -> None:
         f"{host_line(info)}, one torch thread. Scenario `corridor`, seed {SEED}, VLP-16, one "
         "capture, VFF u8 uploads through the codec, shipped weights. Area: one "
         "`fuse_area` pass (crops over the data; median of "
-        f"{args.repeats}). Per receiver: one `fuse_and_detect` per car with its "
+        f"{args.repeats}, taken in turns across the sizes). Per receiver: one "
+        "`fuse_and_detect` per car with its "
         f"{MAX_NEIGHBOURS} nearest neighbours (one run).",
         "",
         "| vehicles | fleet spread m | voxels uploaded | crops | boxes | area pass ms | "
@@ -111,7 +146,7 @@ def main() -> None:
     stages = [s for s in STAGES if s in ran] + sorted(ran - set(STAGES))
     lines += [
         "",
-        "Stages of the area pass (ms, the last of the repeats):",
+        "Stages of the area pass (ms, medians of the repeats):",
         "",
         "| vehicles | " + " | ".join(stages) + " |",
         "|---:|" + "---:|" * len(stages),

@@ -29,7 +29,15 @@ from fcooper.model.detector import Detections, VoxelFeatures
 from fcooper.model.nms import nms_vote
 from fcooper.voxel import VoxelGrid
 
-__all__ = ["FusedVoxels", "late_boxes", "raw_points", "sff", "vff", "vff_connections"]
+__all__ = [
+    "FusedVoxels",
+    "late_boxes",
+    "maxout",
+    "raw_points",
+    "sff",
+    "vff",
+    "vff_connections",
+]
 
 Matrix = npt.NDArray[np.float64]
 
@@ -108,23 +116,31 @@ def vff(
     (0..K), in any order (maxout is commutative), their coordinates in ``sender_grid`` (default
     ``grid``). Returns the union table in the receiver grid.
     """
-    keys = [receiver.keys]
-    feats = [receiver.features]
+    parts = [(receiver.keys, receiver.features)]
     dropped = 0
     for table, T_r_s in senders:
         source, target = vff_connections(table.coords, T_r_s, grid, tol, sender_grid)
         dropped += len(table) - int(torch.unique(source).numel())
-        keys.append(grid.keys(target))
-        feats.append(table.features[source])
-    if len(keys) == 1:
+        parts.append((grid.keys(target), table.features[source]))
+    if len(parts) == 1:
         return FusedVoxels(receiver, 0)
-    all_keys = torch.cat(keys)
-    all_feats = torch.cat(feats)
-    unique, inverse = torch.unique(all_keys, sorted=True, return_inverse=True)
-    fused = all_feats.new_zeros((len(unique), all_feats.shape[1]))
-    index = inverse[:, None].expand_as(all_feats)
-    fused = fused.scatter_reduce(0, index, all_feats, reduce="amax", include_self=True)
-    return FusedVoxels(VoxelFeatures(grid.coords(unique), unique, fused), dropped)
+    return FusedVoxels(maxout(parts, grid), dropped)
+
+
+def maxout(parts: Sequence[tuple[torch.Tensor, torch.Tensor]], grid: VoxelGrid) -> VoxelFeatures:
+    """Element-wise max of voxel features that share a key: ``parts`` are ``(keys (V_k,),
+    features (V_k, C))`` of ``grid`` (a key may repeat, within a part and across parts) ->
+    one table of the union of keys, increasing (paper §3.1's maxout)."""
+    keys = torch.cat([k for k, _ in parts])
+    unique, inverse = torch.unique(keys, sorted=True, return_inverse=True)
+    channels = parts[0][1].shape[1]
+    fused = parts[0][1].new_zeros((len(unique), channels))
+    start = 0
+    for k, f in parts:  # one part at a time: no copy of every feature into one tensor
+        index = inverse[start : start + len(k), None].expand(-1, channels)
+        fused.scatter_reduce_(0, index, f, reduce="amax", include_self=True)
+        start += len(k)
+    return VoxelFeatures(grid.coords(unique), unique, fused)
 
 
 def _bev_warp_indices(

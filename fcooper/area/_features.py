@@ -15,6 +15,7 @@ from fcooper.codec import BoxesPayload, PointsPayload, SpatialPayload, VoxelPayl
 from fcooper.edge import (
     fusion_input,
 )
+from fcooper.fusion import maxout
 from fcooper.geometry import bev_iou, invert, transform_boxes, transform_points
 from fcooper.model import Detector, VoxelFeatures
 from fcooper.voxel import VoxelGrid
@@ -55,23 +56,24 @@ def _placed_voxels(
     members: Sequence[tuple[VoxelFeatures, npt.NDArray[np.float64], npt.NDArray[np.int64]]],
     grid: VoxelGrid,
 ) -> VoxelFeatures:
-    """Every member's voxels ``index`` in the tile's ``grid``, by where their centres moved:
-    ``(table, xyz (E, 3) tile frame, index (E,))`` per upload, the centres those of
-    ``table``'s rows ``index``. One table, in member order, duplicates kept (VFF with
-    ``tol = 0`` merges them by maxout: each voxel lands in the one cell its centre falls in);
-    voxels outside the grid are left out."""
+    """VFF with ``tol = 0`` of every member's voxels ``index`` in the tile's ``grid``, in one
+    step: ``(table, xyz (E, 3) tile frame, index (E,))`` per upload, the centres those of
+    ``table``'s rows ``index`` moved into the tile. Each voxel lands in the one cell its centre
+    falls in (voxels outside the grid are left out); maxout where several land in one."""
     lo = np.array(grid.range_min)
     size = np.array(grid.voxel_size)
     dims = np.array(grid.grid_size)
-    coords, rows = [], []
+    parts = []
     for table, xyz, index in members:
         cells = np.floor((xyz - lo) / size).astype(np.int64)
         inside = ((cells >= 0) & (cells < dims)).all(axis=1)
-        coords.append(cells[inside])
-        rows.append(table.features[torch.from_numpy(index[inside])])
-    placed = torch.from_numpy(np.concatenate(coords)) if coords else torch.zeros((0, 3)).long()
-    features = torch.cat(rows) if rows else torch.zeros((0, 0))
-    return VoxelFeatures(placed, grid.keys(placed), features)
+        rows = index[inside]
+        whole = len(rows) == len(table)  # the usual crop: every voxel, no copy of features
+        features = table.features if whole else table.features[torch.from_numpy(rows)]
+        parts.append((grid.keys(torch.from_numpy(cells[inside])), features))
+    if not parts:
+        return VoxelFeatures(torch.zeros((0, 3)).long(), torch.zeros(0).long(), torch.zeros(0, 0))
+    return maxout(parts, grid)
 
 
 def _offsets(xy: npt.NDArray[np.float64], grid: VoxelGrid) -> torch.Tensor:

@@ -139,11 +139,12 @@ def fuse_area(
         poses = [pose_to_matrix(np.asarray(f.pose)) for f in group]
         with clock.stage("answer"):
             kind_seen = _seen_by(kind_boxes, group, poses, detector)
+            partners = _partners(group, shared)
             for frame, T_world_r in zip(group, poses, strict=True):
                 if any(frame is f for f in (*alone, *apart)):
                     continue
                 answers[frame.vehicle_id] = _answer(
-                    detector, frame, T_world_r, kind_boxes, kind_scores, kind_seen, group, shared
+                    detector, frame, T_world_r, kind_boxes, kind_scores, kind_seen, shared, partners
                 )
         boxes.append(kind_boxes)
         scores.append(kind_scores)
@@ -238,18 +239,19 @@ def _pass(
                     [(tables[n], elements[n][index] - centre, index) for n, index in members],
                     tile_grid,
                 )
-            senders: list[tuple[object, Matrix]] = [(table, np.eye(4))]
+            with clock.stage("middle"):
+                spatial = tile_det.spatial_features([table])
         else:
             senders = [(_subset(group[n], index), T_tile_area @ links[n]) for n, index in members]
-        spatial = fuse(
-            tile_det,
-            kind,
-            _empty_input(tile_det, kind),  # type: ignore[arg-type]
-            senders,
-            tol=area.tol,
-            clock=clock,
-            sender_grid=tile_grid if placed else cfg.grid,
-        )
+            spatial = fuse(
+                tile_det,
+                kind,
+                _empty_input(tile_det, kind),  # type: ignore[arg-type]
+                senders,
+                tol=area.tol,
+                clock=clock,
+                sender_grid=cfg.grid,
+            )
         sensors = torch.tensor(np.array([(T_tile_area @ links[n])[:2, 3] for n, _ in members]))
         found = finish(tile_det, spatial, clock, sensors)
         local = found.boxes.double().cpu().numpy()
@@ -279,6 +281,17 @@ def _pass(
     return world[order], world_scores[order], [p.name for p in plans], shared, isolated
 
 
+def _partners(
+    group: Sequence[WireFrame], shared: dict[str, set[TileName]]
+) -> dict[frozenset[TileName], tuple[str, ...]]:
+    """Per set of tiles that some vehicle's data reached, the uploads (in group order) that
+    share one of them; for a vehicle whose data reached none, every upload."""
+    out: dict[frozenset[TileName], tuple[str, ...]] = {}
+    for tiles in {frozenset(t) for t in shared.values()}:
+        out[tiles] = tuple(f.vehicle_id for f in group if tiles & shared[f.vehicle_id] or not tiles)
+    return out
+
+
 def _answer(
     detector: Detector,
     frame: WireFrame,
@@ -286,18 +299,14 @@ def _answer(
     boxes: Matrix,
     scores: npt.NDArray[np.float64],
     seen: Sequence[tuple[str, ...]],
-    group: Sequence[WireFrame],
     shared: dict[str, set[TileName]],
+    partners: dict[frozenset[TileName], tuple[str, ...]],
 ) -> AreaAnswer:
-    """The area's boxes centred in the vehicle's detection range, in its frame."""
+    """The area's boxes centred in the vehicle's detection range, in its frame; its fused
+    neighbours: ``partners`` of its tiles (:func:`_partners`) but itself."""
     local = transform_boxes(boxes, invert(T_world_r)) if len(boxes) else np.zeros((0, 7))
     inside = detector.config.grid.in_bev_range(torch.from_numpy(local)).numpy()
-    own_tiles = shared[frame.vehicle_id]
-    fused = tuple(
-        f.vehicle_id
-        for f in group
-        if f.vehicle_id != frame.vehicle_id and (own_tiles & shared[f.vehicle_id] or not own_tiles)
-    )
+    fused = tuple(v for v in partners[frozenset(shared[frame.vehicle_id])] if v != frame.vehicle_id)
     detections = Detections(
         torch.from_numpy(local[inside]).float(), torch.from_numpy(scores[inside]).float()
     )

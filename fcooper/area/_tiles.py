@@ -451,18 +451,15 @@ def _clusters(detector: Detector, places: Sequence[npt.NDArray[np.floating]]) ->
     )
     near = (boxes[:, None, :2] - gap <= boxes[None, :, 2:]).all(axis=2)
     near &= (boxes[None, :, :2] - gap <= boxes[:, None, 2:]).all(axis=2)
-    label = list(range(len(places)))
-
-    def root(i: int) -> int:
-        while label[i] != i:
-            label[i] = label[label[i]]
-            i = label[i]
-        return i
-
-    for i, j in zip(*np.nonzero(near), strict=True):
-        label[root(int(i))] = root(int(j))
+    np.fill_diagonal(near, True)
+    label = np.arange(len(places))
+    while True:  # each upload takes the least label among its near ones, until none changes
+        least = np.where(near, label[None, :], len(places)).min(axis=1)
+        if (least == label).all():
+            break
+        label = least[least]  # and jumps along the chain: a few rounds, not one per link
     groups: dict[int, list[int]] = {}
     for i in range(len(places)):
         if len(places[i]):
-            groups.setdefault(root(i), []).append(i)
+            groups.setdefault(int(label[i]), []).append(i)
     return list(groups.values())
