@@ -4,12 +4,16 @@ A capture slot is the uploads captured within ``max_skew`` of its first one. Eac
 waits for the neighbours expected in its slot (:mod:`edge_server.slots`); then:
 
 1. if the slot has a fusion job that took this upload in (queued or running), the request
-   waits for it; otherwise it submits one: :func:`fcooper.area.fuse_area` over the stored
-   frames of the slot *as they are now* that are linked to it (reported positions within
-   :func:`link_m` of each other, transitively: vehicles that far apart share no feature), on
-   the inference pool. The first request of a group to wake once its slot is complete submits
-   it, and the others find themselves inside it; groups far apart (other streets of the RSU's
-   area) are separate jobs, answered each as soon as its own pass is done;
+   waits for it; if it has one that has not started yet and holds a vehicle linked to this
+   one, the upload joins it (a job takes its frames when a worker starts it: uploads that
+   come while the pass before runs share the next one, so a slot costs at most one pass
+   running and one waiting per group, however the uploads spread over the second);
+   otherwise it submits one: :func:`fcooper.area.fuse_area` over the stored frames of the
+   slot *as they are now* that are linked to it (reported positions within :func:`link_m` of
+   each other, transitively: vehicles that far apart share no feature), on the inference
+   pool. The first request of a group to wake once its slot is complete submits it, and the
+   others find themselves inside it; groups far apart (other streets of the RSU's area) are
+   separate jobs, answered each as soon as its own pass is done;
 2. the job's area result answers every request it took in (``queue``: the seconds from the
    submission to a worker taking it, the slot's stage times);
 3. on completion every vehicle of the slot gets its answer stored as its latest detections
@@ -25,9 +29,9 @@ from __future__ import annotations
 
 import asyncio
 import math
+import threading
 from collections.abc import Callable, Coroutine
 from dataclasses import dataclass, field
-from functools import partial
 from typing import Any
 
 import numpy as np
@@ -69,10 +73,31 @@ def _linked(frame: WireFrame, frames: list[WireFrame], reach: float) -> list[Wir
 
 @dataclass(eq=False)  # a job is itself, whatever it holds: kept in sets by identity
 class SlotJob:
-    """One area pass of a slot: the frames it took in (id -> seq) and its outcome."""
+    """One area pass of a slot: the frames it holds (id -> seq) and its outcome. Until a
+    worker starts it (:meth:`take`), frames may join it (:meth:`join`, from the event loop);
+    the lock orders the two threads."""
 
     included: dict[str, int]
-    task: asyncio.Future[tuple[AreaResult, float]]
+    frames: list[WireFrame]
+    task: asyncio.Future[tuple[AreaResult, float]] = field(init=False)
+    started: bool = False
+    lock: threading.Lock = field(default_factory=threading.Lock)
+
+    def join(self, frame: WireFrame) -> bool:
+        """Add ``frame`` (in place of its vehicle's older one) if the pass has not started."""
+        with self.lock:
+            if self.started:
+                return False
+            self.frames = [f for f in self.frames if f.vehicle_id != frame.vehicle_id]
+            self.frames.append(frame)
+            self.included[frame.vehicle_id] = frame.seq
+            return True
+
+    def take(self) -> list[WireFrame]:
+        """The frames the pass runs on (from the worker, as it starts): none join after."""
+        with self.lock:
+            self.started = True
+            return list(self.frames)
 
 
 @dataclass
@@ -131,24 +156,38 @@ class AreaSlots:
         seconds the pass waited for a worker."""
         slot = self._slot(frame.t)
         mine = (j for j in reversed(slot.jobs) if j.included.get(frame.vehicle_id) == frame.seq)
-        job = next(mine, None) or self._submit(slot, frame)
+        job = next(mine, None) or self._join(slot, frame) or self._submit(slot, frame)
         result, queued = await asyncio.shield(job.task)
         return result.answers[frame.vehicle_id], result, queued
+
+    def _join(self, slot: _Slot, frame: WireFrame) -> SlotJob | None:
+        """A job of the slot not yet started with a vehicle linked to ``frame``, joined."""
+        xy = np.array(frame.pose[:2])
+        for job in slot.pending:
+            near = any(np.linalg.norm(np.array(f.pose[:2]) - xy) <= self.link_m for f in job.frames)
+            if near and job.join(frame):
+                return job
+        return None
 
     def _submit(self, slot: _Slot, frame: WireFrame) -> SlotJob:
         skew = self.settings.max_skew
         stored = [f for f in self._frames() if abs(f.t - slot.anchor) <= skew]
         members = _linked(frame, stored, self.link_m)
-        work = partial(fuse_area, self.detector, members, self.area, self.settings)
-        task = asyncio.ensure_future(self._run(partial(work, model=self.model)))
-        job = SlotJob({f.vehicle_id: f.seq for f in members}, task)
+        job = SlotJob({f.vehicle_id: f.seq for f in members}, members)
+        taken: list[WireFrame] = []
+
+        def work() -> AreaResult:
+            taken[:] = job.take()
+            return fuse_area(self.detector, taken, self.area, self.settings, model=self.model)
+
+        job.task = asyncio.ensure_future(self._run(work))
         slot.jobs.append(job)
         slot.pending.add(job)
 
         def finished(done: asyncio.Future[tuple[AreaResult, float]]) -> None:
             slot.pending.discard(job)
             if not done.cancelled() and done.exception() is None:
-                self._stored(done.result()[0], members)
+                self._stored(done.result()[0], taken)
 
-        task.add_done_callback(finished)
+        job.task.add_done_callback(finished)
         return job

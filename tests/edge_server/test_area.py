@@ -3,14 +3,18 @@
 from __future__ import annotations
 
 import asyncio
+import threading
 from typing import Any
 
 import numpy as np
 import pytest
 
+from edge_server.area import AreaSlots
+from edge_server.inference import InferencePool
 from edge_server.settings import EdgeSettings
 from fcooper.area import Area, fuse_area
-from fcooper.codec import decode
+from fcooper.codec import WireFrame, decode
+from fcooper.edge import FusionSettings
 
 from .conftest import EdgeFactory, Fleet
 
@@ -88,3 +92,42 @@ async def test_groups_far_apart_are_passes_of_their_own(edge: EdgeFactory, fleet
     assert a["times_ms"]["rpn"] == b["times_ms"]["rpn"]  # one pass per group
     assert c["times_ms"]["rpn"] == d["times_ms"]["rpn"]
     assert a["times_ms"]["rpn"] != c["times_ms"]["rpn"]  # ... and two passes in the slot
+
+
+@pytest.mark.asyncio
+async def test_uploads_that_come_while_a_pass_waits_join_it(fleet: Fleet) -> None:
+    """A job takes its frames when a worker starts it: uploads of the slot that come while
+    the worker is busy share the waiting pass (one pass, not one each); a vehicle 500 m away
+    gets a pass of its own."""
+    pool = InferencePool(workers=1, queue_size=8)
+    stored: list[WireFrame] = []
+    slots = AreaSlots(
+        fleet.loaded.detector,
+        Area(),
+        FusionSettings(),
+        fleet.loaded.model_id,
+        pool.run,
+        lambda: list(stored),
+        lambda result, frames: None,
+    )
+    release = threading.Event()
+    busy = asyncio.ensure_future(pool.run(release.wait))  # the worker runs something else
+    car0, car1, far = (
+        decode(fleet.body(vid, 0, 0.0, x=x, seed=k), "zstd")
+        for k, (vid, x) in enumerate((("car0", 0.0), ("car1", 5.0), ("car2", 500.0)))
+    )
+    stored.append(car0)
+    first = asyncio.ensure_future(slots.answer(car0))
+    await asyncio.sleep(0.05)  # car0's pass is submitted and waits for the worker
+    stored += [car1, far]
+    later = [asyncio.ensure_future(slots.answer(f)) for f in (car1, far)]
+    await asyncio.sleep(0.05)
+    assert slots.backlog == 2  # car0 and car1 share one waiting pass; car2 has its own
+    release.set()
+    try:
+        (a, pass_a, _), (b, pass_b, _), (_, pass_far, _) = await asyncio.gather(first, *later)
+    finally:
+        await busy
+        pool.shutdown()
+    assert pass_a is pass_b and pass_far is not pass_a
+    assert a.fused == ("car1",) and b.fused == ("car0",)
