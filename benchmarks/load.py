@@ -4,9 +4,12 @@ A separate process from the edge: this script starts ``edge-server serve`` itsel
 127.0.0.1 port with its own key directory in a temp folder (or takes ``--server URL`` and
 ``--keys DIR``, the directory that server reads enrolled keys from), waits for ``/readyz`` and
 stops it at the end. Every frame is extracted, encoded and signed before the clock starts, so the
-load generator spends its CPU on HTTP only: simulated test scenes of three vehicles give the
-payloads, and a fleet of N reuses them under distinct vehicle ids, one scene's three vehicles per
-group, groups 1 km apart so that each vehicle has its two group mates, and only them, in range.
+load generator spends its CPU on HTTP only. Two fleets (``--fleet``): ``corridor`` (the
+default) simulates N connected cars on the 300 m ``corridor`` scene (test-split seed, VLP-16),
+one area of vehicles that all see each other's neighbours, as a roadside unit on a busy road
+does; ``groups`` reuses simulated test scenes of three vehicles under distinct ids, one scene's
+three vehicles per group, groups 1 km apart so that each vehicle has its two group mates, and
+only them, in range.
 All vehicles of a slot capture at the same instant (capture time = the slot's wall-clock second)
 and their uploads leave uniformly within a spread after it, as radios deliver them: SPREADS_MS
 gives one sweep per spread, on a fresh edge each (100 ms: nearly together; 1000 ms: over the
@@ -17,12 +20,17 @@ Per step of a sweep: client latency (scheduled send to response read), the serve
 a poller in a process of its own; CPU the server and this script spent. A sweep stops at the
 first N with p99 >= P99_MS or any error (a vehicle gives up after TIMEOUT_S), though never
 before N = ALWAYS_UP_TO (a full group: the requests fused with two neighbours that the compute
-budget is about); its result is the largest N that it and every smaller N sustained (p99 <
-P99_MS, no errors). Also recorded: the same fusion in this process
-without the service (the reference for ``compute``) and the scheduling priority the run had.
+budget is about), and the corridor runs every N; its result is the largest N that it and every
+smaller N sustained (p99 < P99_MS, no errors), and on the corridor also at 1 Hz (p99 <
+P99_1HZ_MS: every answer before the next capture). Per step also the area passes per slot
+(answers that share a pass carry its very stage times) and, in this process, the tiles and
+time of one ``fuse_area`` pass over the step's first slot. Also recorded: the same fusion in
+this process without the service (the reference for ``compute``) and the scheduling priority
+the run had.
 Targets (DESIGN.md §9): decode + fuse + RPN + NMS + refine p50 <= 50 ms, p99 <= 120 ms (lite,
-2 neighbours); >= 30 vehicles at 1 Hz with p99 < 250 ms and no errors; health p99 < 20 ms at
-that load. Writes benchmarks/results/load.{md,json}. Run: ``python benchmarks/load.py``.
+2 neighbours); >= 30 vehicles at 1 Hz with p99 < 250 ms and no errors; >= 100 on the corridor
+with p99 < 1 s; health p99 < 20 ms at that load. Writes benchmarks/results/load.{md,json}.
+Run: ``python benchmarks/load.py``.
 """
 
 from __future__ import annotations
@@ -41,9 +49,9 @@ import sys
 import tempfile
 import time
 from collections import Counter, defaultdict
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -53,6 +61,7 @@ import torch
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 from prometheus_client.parser import text_string_to_metric_families
 
+from fcooper.area import fuse_area
 from fcooper.codec import Payload, WireFrame, decode, encode
 from fcooper.edge import FusionSettings, fuse_and_detect
 from fcooper.errors import FCooperError
@@ -74,12 +83,15 @@ from fcooper.vehicle import extract
 WEIGHTS = SHIPPED_WEIGHTS
 DURATION_S = 30  # seconds (= capture slots) of uploads per step
 WARMUP_S = 3  # first slots of a step left out of the statistics (connections, first runs)
-VEHICLES = "1,2,3,5,10,20,30,40,50,60,80,100"  # the sweep of N; stops at its first failing step
+VEHICLES = "3,10,30,100"  # the sweep of N (groups: stops at its first failing step)
+FLEET = "corridor"  # "corridor": N cars on one 300 m road; "groups": groups of three 1 km apart
+CORRIDOR = SimConfig(scenario="corridor", vehicles=3, frames=5, lidar="vlp16", seed=20_000)
 ALWAYS_UP_TO = 3  # ...but not before N = 3: one full group, the §9 case of two neighbours
 KIND, DTYPE = "voxel", "u8"  # VFF, u8 features, zstd
 SLOT_WAIT_MS = 100  # the server's capture-slot deadline
 SPREADS_MS = "100,1000"  # a sweep per spread: uploads leave uniformly within this after capture
 P99_MS = 250.0  # a step is sustained with client p99 below this and no errors
+P99_1HZ_MS = 1000.0  # ...and keeps up with 1 Hz (every answer before the next capture)
 HEALTH_PERIOD_S = 0.1  # the /healthz poller's period
 REFERENCE_REPEATS = 10  # in-process decode + fuse_and_detect runs, the reference for compute
 TIMEOUT_S = 5.0  # a vehicle gives up on an answer after this (s): an error, "timeout"
@@ -93,7 +105,8 @@ EDGE_SETTINGS = ""  # more edge settings for a run, "k=v,k=v" (e.g. inference_wo
 SERVER = ""  # "" = start edge-server here; else its URL (with --keys)
 KEYS = ""  # with --server: the directory that server reads <vehicle_id>.pub from
 STAGES = ("decode", "slot_wait", "queue", "fuse", "middle", "rpn", "nms", "refine", "total")
-COMPUTE = ("decode", "fuse", "middle", "rpn", "nms", "refine")  # the §9 budget's stages
+# the §9 budget's stages, and an area pass's own
+COMPUTE = ("decode", "place", "fuse", "middle", "rpn", "nms", "refine", "shift", "dedup", "answer")
 OUT = Path(__file__).parent / "results" / "load"
 # -------------------------------------------------------------------------------------------
 
@@ -198,6 +211,31 @@ def fleet(
         captures = tuple(frame[vid] for frame in frames)
         out.append(Vehicle(f"v{i:03d}", keys[f"v{i:03d}"], captures, offset))
     return out
+
+
+def corridor_fleet(
+    loaded: LoadedWeights, n: int, keys: Mapping[str, Ed25519PrivateKey]
+) -> list[Vehicle]:
+    """``n`` cars of the corridor scene as vehicles ``v000``...: their own poses and payloads."""
+    frames = scene_captures(loaded, replace(CORRIDOR, vehicles=n), KIND)
+    return [
+        Vehicle(f"v{i:03d}", keys[f"v{i:03d}"], tuple(f[vid] for f in frames), (0.0, 0.0))
+        for i, vid in enumerate(sorted(frames[0]))
+    ]
+
+
+def area_pass(loaded: LoadedWeights, vehicles: Sequence[Vehicle]) -> dict[str, Any]:
+    """One :func:`fcooper.area.fuse_area` over the vehicles' first captures in this process
+    (what the edge's pass of a slot does, without the service): its tiles and ms."""
+    frames = [
+        decode(signed_upload(v, 0, 1.0, 0.0, loaded.model_id, v.captures[0]).body, "zstd")
+        for v in vehicles
+    ]
+    with torch.inference_mode():
+        fuse_area(loaded.detector, frames, model=loaded.model_id)  # warm-up: tile sizes
+        start = time.perf_counter()
+        result = fuse_area(loaded.detector, frames, model=loaded.model_id)
+    return {"tiles": len(result.tiles), "ms": 1e3 * (time.perf_counter() - start)}
 
 
 def schedule(
@@ -521,7 +559,12 @@ def summarize(
     fused = Counter(len(r.get("fused", [])) for r in responses)
     two = [r for r in responses if len(r.get("fused", [])) == 2]
     health_ok = [h for h in health if h is not None]
+    passes: dict[int, set[float]] = defaultdict(set)  # answers of one pass share its stage times
+    for o in ok:
+        if o.response is not None and "place" in o.response.get("times_ms", {}):
+            passes[o.upload.slot].add(o.response["times_ms"].get("rpn", 0.0))
     return {
+        "passes_per_slot": float(np.mean([len(v) for v in passes.values()])) if passes else None,
         "requests": len(outcomes),
         "measured": len(measured),
         "ok": statuses.get("200", 0),
@@ -537,10 +580,10 @@ def summarize(
     }
 
 
-def sustained(step: dict[str, Any]) -> bool:
-    """No error and client p99 below :data:`P99_MS`."""
+def sustained(step: dict[str, Any], p99_ms: float = P99_MS) -> bool:
+    """No error and client p99 below ``p99_ms``."""
     p99 = step["client_ms"]["p99"]
-    return not step["errors"] and not step["health_errors"] and math.isfinite(p99) and p99 < P99_MS
+    return not step["errors"] and not step["health_errors"] and math.isfinite(p99) and p99 < p99_ms
 
 
 # --- report --------------------------------------------------------------------------------
@@ -567,7 +610,11 @@ def _step_row(s: dict[str, Any]) -> str:
         f"{s['mean_fused']:.2f} | {_ms(s['health_ms']['p50'])} | {_ms(s['health_ms']['p99'])} | "
         + f"{refusions:.0f} | "
         + (f"{server_cpu / use['wall_s']:.2f}" if server_cpu is not None else "-")
-        + f" | {use['client_cpu_s'] / use['wall_s']:.2f} | {use['loadavg_before']:.1f} |"
+        + f" | {use['client_cpu_s'] / use['wall_s']:.2f} | {use['loadavg_before']:.1f} | "
+        + (f"{s['passes_per_slot']:.1f}" if s.get("passes_per_slot") is not None else "-")
+        + " | "
+        + (f"{a['tiles']} / {a['ms']:.0f}" if (a := s.get("area_pass")) else "-")
+        + " |"
     )
 
 
@@ -604,8 +651,14 @@ def markdown(payload: dict[str, Any]) -> list[str]:
         f"Edge: `{payload['server']['model']}`, VFF {cfg['dtype']} zstd, slot wait "
         f"{cfg['slot_wait_ms']} ms, inference {pool}; server settings "
         f"`{' '.join(payload['server']['settings'])}`. {cfg['duration_s']} slots per step; the "
-        f"first {cfg['warmup_s']} are left out of the percentiles (errors count in all). Each "
-        "vehicle has its two group mates in range. All vehicles capture at the slot's second; "
+        f"first {cfg['warmup_s']} are left out of the percentiles (errors count in all). "
+        + (
+            "Each vehicle has its two group mates in range. "
+            if cfg.get("fleet", "groups") == "groups"
+            else f"The fleet: N cars of the `{cfg['corridor']}` scene (a 300 m street, both "
+            "directions, kerbside parking; all linked: one area pass per slot). "
+        )
+        + "All vehicles capture at the slot's second; "
         "`spread` = their uploads leave uniformly within that many ms of it (100: nearly "
         "together, as on several radio channels; 1000: spread over the whole second). "
         "`client` = from the scheduled send to the response read, slot wait and queueing "
@@ -613,6 +666,9 @@ def markdown(payload: dict[str, Any]) -> list[str]:
         "them; `fused` = mean neighbours fused; `re-fusions` = background re-fusions for a "
         "neighbour that came after the answer; CPU = cores busy over the step; load before = "
         "the 1-min load average as the step began (other work on the machine shows there); "
+        "passes per slot = distinct area passes that answered a slot (answers of one pass "
+        "share its stage times); in process = one `fuse_area` over the step's first slot "
+        "without the service, its tiles and ms; "
         f"scheduling priority of the run: {cfg['priority']}.",
         "",
         "Reference, the same decode + `fuse_and_detect` of one receiver and two neighbours in "
@@ -627,12 +683,23 @@ def markdown(payload: dict[str, Any]) -> list[str]:
             f"uploads within {spread} ms: **{n if n is not None else 'none of the steps'}**"
             for spread, n in best.items()
         )
-        + ".",
+        + "."
+        + (
+            " At 1 Hz (p99 < 1 s, no errors): "
+            + "; ".join(
+                f"uploads within {spread} ms: **{n if n is not None else 'none of the steps'}**"
+                for spread, n in payload["largest_sustained_1hz"].items()
+            )
+            + "."
+            if "largest_sustained_1hz" in payload
+            else ""
+        ),
         "",
         "| spread | N | requests | errors | client p50 | p95 | p99 | compute p50 | p99 | "
         "slot wait p50 | queue p99 | fused | health p50 | p99 | re-fusions | server CPU | "
-        "client CPU | load before |",
-        "|---:|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "client CPU | load before | passes per slot | in process: tiles / ms |",
+        "|---:|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"
+        "---:|---:|",
     ]
     lines += [_step_row(s) for s in steps]
     for spread, n in best.items():
@@ -646,7 +713,9 @@ def markdown(payload: dict[str, Any]) -> list[str]:
     return lines
 
 
-def targets(steps: Sequence[dict[str, Any]], best: int | None) -> list[dict[str, str]]:
+def targets(
+    steps: Sequence[dict[str, Any]], best: int | None, best_1hz: int | None = None
+) -> list[dict[str, str]]:
     """The §9 budgets against the first spread's steps: compute of the requests fused with two
     neighbours at the lightest step that has them (the per-request cost) and at the largest
     sustained N; vehicles; health at that N."""
@@ -679,6 +748,13 @@ def targets(steps: Sequence[dict[str, Any]], best: int | None) -> list[dict[str,
             "what": f">= 30 vehicles at 1 Hz, p99 < 250 ms, no errors (uploads within {spread} ms)",
             "measured": f"largest N sustained {best}",
             "verdict": "met" if best is not None and best >= 30 else "missed",
+        }
+    )
+    out.append(
+        {
+            "what": f">= 100 vehicles at 1 Hz, p99 < 1 s, no errors (uploads within {spread} ms)",
+            "measured": f"largest N sustained {best_1hz}",
+            "verdict": "met" if best_1hz is not None and best_1hz >= 100 else "missed",
         }
     )
     at = next((s for s in mine if s["vehicles"] == best), None)
@@ -728,32 +804,48 @@ def _settings(text: str) -> dict[str, str]:
 def _sweep(
     edge: EdgeServer,
     loaded: LoadedWeights,
-    groups: list[list[dict[str, Capture]]],
-    keys: Mapping[str, Ed25519PrivateKey],
+    fleets: Callable[[int], tuple[list[Vehicle], dict[str, Any] | None]],
     args: Any,
     spread_ms: int,
     log: StepLog,
 ) -> list[dict[str, Any]]:
-    """One step per fleet size of ``--vehicles``, stopping after the first unsustained one."""
+    """One step per fleet size of ``--vehicles``; the groups stop after the first unsustained
+    one (past :data:`ALWAYS_UP_TO`), the corridor runs every size."""
     rng = random.Random(SEED)
     steps = []
     for n in _ints("vehicles", args.vehicles):
-        vehicles = fleet(n, groups, keys)
+        vehicles, in_process = fleets(n)
         t0, uploads = schedule(vehicles, args.duration, loaded.model_id, rng, spread_ms / 1e3)
         log(f"spread {spread_ms} ms, N = {n}: {len(uploads)} uploads")
         outcomes, health, usage = run_uploads(edge, t0, uploads)
         step = {"spread_ms": spread_ms, "vehicles": n, **summarize(outcomes, health, args.warmup)}
         step["usage"] = usage
         step["sustained"] = sustained(step)
+        step["sustained_1hz"] = sustained(step, P99_1HZ_MS)
+        step["area_pass"] = in_process
         steps.append(step)
         c = step["client_ms"]
         log(
             f"spread {spread_ms} ms, N = {n}: client p50 {c['p50']:.1f} p99 {c['p99']:.1f} ms, "
             f"errors {_errors(step['errors'])}, health p99 {step['health_ms']['p99']:.1f} ms"
         )
-        if not step["sustained"] and n >= ALWAYS_UP_TO:
+        if args.fleet == "groups" and not step["sustained"] and n >= ALWAYS_UP_TO:
             break
     return steps
+
+
+def _largest(
+    steps: Sequence[dict[str, Any]], spreads: Sequence[int], key: str
+) -> dict[str, int | None]:
+    """Per spread, the largest N that it and every smaller N sustained (``key`` of a step)."""
+    best: dict[str, int | None] = {}
+    for spread in spreads:
+        best[str(spread)] = None
+        for s in (s for s in steps if s["spread_ms"] == spread):
+            if not s[key]:
+                break
+            best[str(spread)] = s["vehicles"]
+    return best
 
 
 def main() -> None:
@@ -764,6 +856,7 @@ def main() -> None:
         duration=DURATION_S,
         warmup=WARMUP_S,
         vehicles=VEHICLES,
+        fleet=FLEET,
         spreads=SPREADS_MS,
         slot_wait_ms=SLOT_WAIT_MS,
         edge_settings=EDGE_SETTINGS,
@@ -776,8 +869,22 @@ def main() -> None:
     log = StepLog("load")
     loaded = load_detector(args.weights)
     torch.set_num_threads(1)
+    if args.fleet not in ("corridor", "groups"):
+        raise ServerError(f"--fleet must be corridor or groups, got {args.fleet!r}")
     log("simulate and extract payloads")
     groups = [scene_captures(loaded, c, KIND) for c in SCENES]
+    built: dict[int, tuple[list[Vehicle], dict[str, Any] | None]] = {}
+
+    def fleets(n: int) -> tuple[list[Vehicle], dict[str, Any] | None]:
+        if n not in built:
+            if args.fleet == "groups":
+                built[n] = (fleet(n, groups, keys), None)
+            else:
+                log(f"corridor of {n} cars: simulate, extract, one pass in this process")
+                vehicles = corridor_fleet(loaded, n, keys)
+                built[n] = (vehicles, area_pass(loaded, vehicles))
+        return built[n]
+
     steps: list[dict[str, Any]] = []
     settings: dict[str, object] = {
         "slot_wait": args.slot_wait_ms / 1e3,
@@ -793,15 +900,10 @@ def main() -> None:
         for spread in spreads:  # a fresh edge per spread: nothing carried over
             with edge_server(work, enrolled, args.weights, settings, args.server) as edge:
                 info = server_info(edge)
-                steps += _sweep(edge, loaded, groups, keys, args, spread, log)
+                steps += _sweep(edge, loaded, fleets, args, spread, log)
                 command = edge.command
-    best: dict[str, int | None] = {}
-    for spread in spreads:
-        best[str(spread)] = None  # the largest N that it and every smaller N sustained
-        for s in (s for s in steps if s["spread_ms"] == spread):
-            if not s["sustained"]:
-                break
-            best[str(spread)] = s["vehicles"]
+    best = _largest(steps, spreads, "sustained")
+    best_1hz = _largest(steps, spreads, "sustained_1hz")
     shown = [c for c in command if c.startswith("FCOOPER_EDGE_")]
     payload: dict[str, Any] = {
         "machine": machine_info(),
@@ -809,6 +911,8 @@ def main() -> None:
             "duration_s": args.duration,
             "warmup_s": args.warmup,
             "vehicles": sizes,
+            "fleet": args.fleet,
+            "corridor": f"{CORRIDOR.scenario}-s{CORRIDOR.seed} {CORRIDOR.lidar}",
             "spreads_ms": spreads,
             "kind": KIND,
             "dtype": DTYPE,
@@ -828,8 +932,9 @@ def main() -> None:
         "in_process_ms": reference,
         "steps": steps,
         "largest_sustained": best,
+        "largest_sustained_1hz": best_1hz,
     }
-    payload["targets"] = targets(steps, best[str(spreads[0])])
+    payload["targets"] = targets(steps, best[str(spreads[0])], best_1hz[str(spreads[0])])
     write_results(args.out, payload, markdown(payload))
 
 

@@ -73,6 +73,9 @@ def test_load(tmp_path: Path) -> None:
     assert step["neighbours_fused"]  # responses were read
     assert step["usage"]["server_cpu_s"] is not None and step["usage"]["answered"] >= step["ok"]
     assert out["largest_sustained"] == {"100": 3 if step["sustained"] else None}
+    # the corridor fleet (three cars 100 m apart: each answered alone, no shared tile)
+    assert out["config"]["fleet"] == "corridor" and step["area_pass"]["ms"] > 0
+    assert step["passes_per_slot"] is None or step["passes_per_slot"] >= 1
     assert out["server"]["info"]  # /v1/info of the edge it ran
     assert {t["verdict"] for t in out["targets"]} <= {"met", "missed", "not measured"}
 
