@@ -6,14 +6,19 @@ every V2X message) and the operator enrols its public key as ``<keys_dir>/<vehic
 (:func:`enroll`, ``edge-server enroll``). Everything here runs before the body is decompressed:
 
 1. :func:`read_claim` parses the headers (vehicle, seq, capture time, signature);
-2. :meth:`Authenticator.precheck` refuses unsigned frames and unknown vehicles before the body
-   is even read (401);
-3. :meth:`Authenticator.verify_signature` checks the signature over the body (403: a forgery,
-   or a frame signed with another vehicle's key), :meth:`Authenticator.check` the optional
-   wall-clock window (409 ``stale``) and the order: seq must increase and capture time must
-   not go back (409 ``replay``); :meth:`Authenticator.commit` records them. Only a verified
+2. :meth:`Authenticator.precheck` refuses unsigned frames (401) and unknown vehicles before
+   the body is even read; an unknown vehicle gets the very answer of a forgery (403
+   ``forged``, same detail), so that answers do not tell which ids are enrolled;
+3. :meth:`Authenticator.verify_signature` checks the signature over the body and its
+   Content-Encoding (403: a forgery, or a frame signed with another vehicle's key),
+   :meth:`Authenticator.check` the optional wall-clock window (409 ``stale``) and the order:
+   seq must increase and capture time must not go back (409 ``replay``);
+   :meth:`Authenticator.commit` records them and :meth:`Authenticator.rollback` takes that
+   back when the body then fails to decode or to agree with its headers. Only a verified
    frame moves a vehicle's seq, so nobody can lock a vehicle out by sending frames in its
-   name; a seq is used up once its frame verified, even if the body then fails to decode.
+   name, and a seq is used up only by a frame that was taken: a listener who re-sends a
+   captured frame damaged on the way costs the genuine copy nothing. Header values past the
+   wire's ranges (seq above 2**63-1) are refused before anything is recorded.
    The replay table outlives the store's TTL (a frame replayed after its vehicle was evicted
    is still refused) and holds one entry per vehicle ever verified, so it is bounded by the
    enrolled keys (unsigned mode: by ``max_entries``, oldest forgotten first). It lives in the
@@ -47,7 +52,7 @@ from edge_server.errors import (
     UnsignedError,
 )
 from fcooper.errors import SignatureError
-from fcooper.signing import HEADERS, load_public_key, verify_frame
+from fcooper.signing import HEADERS, MAX_SEQ, load_public_key, verify_frame
 
 __all__ = [
     "UNSIGNED_WARNING",
@@ -96,8 +101,8 @@ def read_claim(headers: Mapping[str, str], *, signed: bool) -> Claim:
     if not raw_seq.isascii() or not raw_seq.isdigit() or len(raw_seq) > 20:
         raise HeaderError(HEADERS.seq, f"{raw_seq[:32]!r} is not an integer >= 0")
     seq = int(raw_seq)
-    if seq >= 1 << 64:
-        raise HeaderError(HEADERS.seq, "must be below 2**64")
+    if seq > MAX_SEQ:
+        raise HeaderError(HEADERS.seq, "must be in 0..2**63-1 (the wire's range)")
     try:
         t = float(headers[HEADERS.time])
     except ValueError:
@@ -173,13 +178,26 @@ class ReplayGuard:
                 f"capture time {claim.t} of {claim.vehicle_id} goes back from {t}", HEADERS.time
             )
 
-    def commit(self, claim: Claim) -> None:
-        """Check again (another request may have committed meanwhile), then record."""
+    def commit(self, claim: Claim) -> tuple[int, float] | None:
+        """Check again (another request may have committed meanwhile), then record; returns
+        what the vehicle's entry was (for :meth:`rollback`)."""
         self.check(claim)
+        before = self._last.get(claim.vehicle_id)
         self._last[claim.vehicle_id] = (claim.seq, claim.t)
         self._last.move_to_end(claim.vehicle_id)
         while self._max is not None and len(self._last) > self._max:
             self._last.popitem(last=False)
+        return before
+
+    def rollback(self, claim: Claim, before: tuple[int, float] | None) -> None:
+        """Undo :meth:`commit` of ``claim`` (its frame was not taken), unless a later frame
+        of the vehicle has been recorded since."""
+        if self._last.get(claim.vehicle_id) != (claim.seq, claim.t):
+            return
+        if before is None:
+            del self._last[claim.vehicle_id]
+        else:
+            self._last[claim.vehicle_id] = before
 
 
 class Authenticator:
@@ -207,20 +225,27 @@ class Authenticator:
         if self.signed:
             key = self.keys.get(claim.vehicle_id)
             if key is None:
-                raise UnknownVehicleError(f"no key enrolled for vehicle {claim.vehicle_id!r}")
+                log.info("frame for vehicle %r, which has no key enrolled", claim.vehicle_id)
+                raise UnknownVehicleError(_refused(claim))
         self.replay.check(claim)
         return key
 
-    def verify_signature(self, key: Ed25519PublicKey | None, claim: Claim, body: bytes) -> None:
+    def verify_signature(
+        self, key: Ed25519PublicKey | None, claim: Claim, body: bytes, compression: str
+    ) -> None:
         """Raise :class:`SignatureError` (403) unless the signature is the vehicle's over the
-        body. CPU-bound (SHA-256 of the body): callers run it off the event loop."""
+        body sent with Content-Encoding ``compression``. CPU-bound (SHA-256 of the body):
+        callers run it off the event loop."""
         if key is None:
             return
         assert claim.signature is not None  # read_claim requires it when signed
         try:
-            verify_frame(key, claim.signature, claim.vehicle_id, claim.seq, claim.t, body)
+            verify_frame(
+                key, claim.signature, claim.vehicle_id, claim.seq, claim.t, body, compression
+            )
         except SignatureError as exc:
-            raise SignatureError(f"vehicle {claim.vehicle_id}: {exc}") from None
+            log.info("vehicle %s: %s", claim.vehicle_id, exc)
+            raise SignatureError(_refused(claim)) from None
 
     def check(self, claim: Claim) -> None:
         """After the signature: the clock window and the replay check (nothing recorded)."""
@@ -234,6 +259,20 @@ class Authenticator:
                 )
         self.replay.check(claim)
 
-    def commit(self, claim: Claim) -> None:
-        """Record the frame's seq and time: the same frame is refused from now on."""
-        self.replay.commit(claim)
+    def commit(self, claim: Claim) -> tuple[int, float] | None:
+        """Record the frame's seq and time: the same frame is refused from now on. Returns
+        what :meth:`rollback` needs."""
+        return self.replay.commit(claim)
+
+    def rollback(self, claim: Claim, before: tuple[int, float] | None) -> None:
+        """The committed frame was not taken after all (it failed to decode, or disagreed
+        with its headers): its seq is free again."""
+        self.replay.rollback(claim, before)
+
+
+def _refused(claim: Claim) -> str:
+    """One answer for a forged signature and an unknown vehicle (the log says which)."""
+    return (
+        f"vehicle {claim.vehicle_id}: the signature does not verify with a key enrolled for "
+        "this vehicle"
+    )

@@ -84,6 +84,7 @@ def serve(**options: Any) -> None:
     from edge_server.app import create_app
     from edge_server.auth import KeyRing
     from edge_server.model import load_model
+    from edge_server.protocol import guarded_h11
 
     logging.basicConfig(
         level=settings.log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s"
@@ -91,12 +92,31 @@ def serve(**options: Any) -> None:
     if not settings.allow_unsigned:
         KeyRing(settings.keys_dir)
     model = load_model(settings)
+    _open_files(settings.max_connections)
     uvicorn.run(
         create_app(settings, model=model),
         host=settings.host,
         port=settings.port,
         log_level=settings.log_level.lower(),
+        # h11, not httptools: it caps what a request line and headers may buffer (an endless
+        # header or URL is refused past header_bytes, never memory or a stalled loop), and
+        # edge_server.protocol gives the headers a deadline
+        http=guarded_h11(settings.header_timeout),
+        h11_max_incomplete_event_size=settings.header_bytes,
+        limit_concurrency=settings.max_connections,
+        timeout_keep_alive=5,
     )
+
+
+def _open_files(connections: int) -> None:
+    """Raise the soft limit on open files to the hard one: ``max_connections`` sockets plus
+    the edge's own files must fit, or accept() fails before uvicorn can answer 503."""
+    import resource
+
+    soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
+    want = hard if hard != resource.RLIM_INFINITY else max(soft, 4 * connections)
+    if soft != resource.RLIM_INFINITY and soft < want:
+        resource.setrlimit(resource.RLIMIT_NOFILE, (want, hard))
 
 
 _params = [_option(name) for name in EdgeSettings.model_fields]

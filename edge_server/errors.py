@@ -11,10 +11,17 @@ The core's tree (:mod:`fcooper.errors`) plus what only a service can refuse::
      ├── SignatureError            403 forged  a signature that does not verify (a forgery,
      │    │                                    or a frame signed with another vehicle's key)
      │    ├── UnsignedError        401 unsigned        no signature (or its headers) at all
-     │    └── UnknownVehicleError  401 unknown_vehicle no key enrolled for the vehicle
+     │    └── UnknownVehicleError  403 forged  no key enrolled for the vehicle: answered as a
+     │                                         forgery, so that answers do not tell which ids
+     │                                         are enrolled
      └── EdgeError
           ├── ReplayError          409 replay  seq not increasing or capture time going back
           ├── StaleError           409 stale   capture time outside the wall-clock window
+          ├── BodyTimeoutError     408 body_timeout  the body came slower than the edge's
+          │                                          minimum rate (or not at all)
+          ├── DisconnectedError    400 disconnected  the client went away mid-body (nobody
+          │                                          reads the answer; counted, not logged
+          │                                          as an internal error)
           ├── BodyTooLargeError    413 too_large
           ├── EncodingError        415 encoding  Content-Encoding not accepted
           ├── RateLimitedError     429 rate_limited  (Retry-After)
@@ -46,7 +53,9 @@ from fcooper.errors import (
 )
 
 __all__ = [
+    "BodyTimeoutError",
     "BodyTooLargeError",
+    "DisconnectedError",
     "EdgeError",
     "EncodingError",
     "HeaderError",
@@ -92,6 +101,14 @@ class StaleError(EdgeError):
     """The capture time is outside the configured window around the edge's wall clock."""
 
 
+class BodyTimeoutError(EdgeError):
+    """The body did not arrive within the time its size allows (a slow or stalled sender)."""
+
+
+class DisconnectedError(EdgeError):
+    """The client closed the connection before its body was complete."""
+
+
 class BodyTooLargeError(EdgeError):
     """The body is (or announces itself) larger than ``max_body_bytes``."""
 
@@ -126,10 +143,11 @@ _STATUS: tuple[tuple[type[Exception], int, str], ...] = (
     (InputError, 400, "input"),
     (ModelMismatchError, 409, "model"),
     (UnsignedError, 401, "unsigned"),
-    (UnknownVehicleError, 401, "unknown_vehicle"),
     (SignatureError, 403, "forged"),
     (ReplayError, 409, "replay"),
     (StaleError, 409, "stale"),
+    (BodyTimeoutError, 408, "body_timeout"),
+    (DisconnectedError, 400, "disconnected"),
     (BodyTooLargeError, 413, "too_large"),
     (EncodingError, 415, "encoding"),
     (RateLimitedError, 429, "rate_limited"),

@@ -3,12 +3,16 @@
 The steps of :meth:`FramePipeline.handle`, each timed where it costs (``receive``, before
 them, is the body coming in over the network: on a radio link, most of the uplink):
 
-1. the signature over the body (off the event loop: SHA-256 of the body), then the clock
-   window, replay and rate checks (:mod:`edge_server.auth`, :mod:`edge_server.ratelimit`);
+1. before the request may take a place (:meth:`FramePipeline.verify`, from the router once
+   the body is in): the signature over the body and its encoding (off the event loop:
+   SHA-256 of the body), the clock window and the replay order (:mod:`edge_server.auth`);
+   then a place in flight and a rate token (:meth:`FramePipeline.admit`,
+   :mod:`edge_server.ratelimit`), and the seq is recorded (taken back if the frame is not);
 2. ``decode`` in the decode pool, with the limits derived from the detector
    (:mod:`edge_server.model`); the frame must agree with its headers and be of an accepted
    kind, and :func:`fcooper.edge.check_model` refuses another model, grid or channel count
-   (409) before it is stored;
+   (409) before it is stored; a late frame holds at most the detector's ``max_detections``
+   boxes of plausible sizes and scores (400);
 3. the store keeps it as its vehicle's latest; earlier vehicles of the same slot that missed
    it are queued for a re-fusion;
 4. ``slot_wait``: the request waits (asyncio) for the neighbours expected in its slot
@@ -58,6 +62,7 @@ from edge_server.slots import SlotBoard, fusable, missing_neighbours
 from edge_server.store import StoredFrame, VehicleStore
 from fcooper.area import Area, AreaAnswer, AreaResult
 from fcooper.codec import (
+    BoxesPayload,
     WireFrame,
     decode,
 )
@@ -123,6 +128,25 @@ def _result(frame: WireFrame, result: EdgeResult, seconds: dict[str, float]) -> 
     )
 
 
+# A late frame's boxes: sizes a road user can have (m), scores a detector gives.
+_BOX_SIZE_M = (0.1, 30.0)
+
+
+def _check_boxes(payload: BoxesPayload, most: int) -> None:
+    """A late frame holds at most the detector's ``max_detections`` boxes (what one vehicle's
+    detector can report; it bounds the late fusion's NMS, quadratic in boxes), each with a
+    size within :data:`_BOX_SIZE_M` and a score in [0, 1] (400 naming the field)."""
+    boxes, scores = payload.boxes, payload.scores
+    if len(boxes) > most:
+        raise InputError("boxes", f"{len(boxes)} boxes, at most {most} (the detector's)")
+    lo, hi = _BOX_SIZE_M
+    sizes = boxes[:, 3:6]
+    if len(boxes) and not ((sizes >= lo) & (sizes <= hi)).all():
+        raise InputError("boxes", f"box sizes must lie in {lo}..{hi} m (l, w, h)")
+    if len(scores) and not ((scores >= 0) & (scores <= 1)).all():
+        raise InputError("scores", "scores must lie in 0..1")
+
+
 class FramePipeline:
     """The steps of the module docstring over one store, pool and set of checks."""
 
@@ -163,17 +187,39 @@ class FramePipeline:
         self._decoder.shutdown(wait=True, cancel_futures=True)
         self.pool.shutdown()
 
-    @asynccontextmanager
-    async def admit(self, claim: Claim) -> AsyncIterator[None]:
-        """Hold one of ``max_in_flight`` places, refusing at once (before the body is read, so
-        the frame may be sent again) when none is free, the inference queue is full, the
-        requests already in flight are more fusions than ``max_queue_wait`` seconds of work,
-        or the vehicle has no rate token."""
+    def precheck(self) -> None:
+        """Before the body is read: 503 when the edge could not take a verified frame now (in
+        flight, queue, backlog), so that a vehicle's frame is refused before it is sent in
+        full and may be sent again. Only verified frames count here (:meth:`admit`), so
+        connections that never prove who they are cannot make the edge refuse anyone."""
         if self.in_flight >= self.settings.max_in_flight:
             raise SaturatedError(f"{self.in_flight} requests in flight", 1.0)
         self.pool.check()
-        # Per receiver each admitted request will need a fusion; per area, each slot's job.
-        self.pool.check_backlog(self.in_flight if self.area is None else self.area.backlog)
+        # Per receiver each admitted request will need a fusion; per area, each slot's pass:
+        # the pass a new upload joins (or waits for) is its own, the others are ahead of it.
+        ahead = self.in_flight if self.area is None else max(0, self.area.backlog - 1)
+        self.pool.check_backlog(ahead)
+
+    async def verify(self, upload: Upload) -> None:
+        """The signature over the body and its encoding (403), off the event loop (SHA-256 of
+        the body), then the clock window and the replay order (409): nothing is recorded."""
+        await asyncio.get_running_loop().run_in_executor(
+            self._decoder,
+            self.auth.verify_signature,
+            upload.key,
+            upload.claim,
+            upload.body,
+            upload.compression,
+        )
+        self.auth.check(upload.claim)
+
+    @asynccontextmanager
+    async def admit(self, claim: Claim) -> AsyncIterator[None]:
+        """For a verified frame: hold one of ``max_in_flight`` places, refusing at once when
+        none is free, the inference queue is full, the requests already in flight are more
+        fusions than ``max_queue_wait`` seconds of work (:meth:`precheck`), or the vehicle
+        has no rate token."""
+        self.precheck()
         self.rate.check(claim.vehicle_id)
         self.in_flight += 1
         try:
@@ -182,26 +228,19 @@ class FramePipeline:
             self.in_flight -= 1
 
     async def handle(self, upload: Upload) -> FrameResult:
-        """Steps 1-5 of the module docstring; raises the errors that :mod:`edge_server.errors`
-        maps to statuses."""
-        loop = asyncio.get_running_loop()
+        """Steps 1-5 of the module docstring for a frame :meth:`verify` passed; raises the
+        errors that :mod:`edge_server.errors` maps to statuses."""
         claim = upload.claim
-        await loop.run_in_executor(
-            self._decoder, self.auth.verify_signature, upload.key, claim, upload.body
-        )
-        self.auth.check(claim)
+        self.auth.check(claim)  # again: another copy may have been taken while this one waited
         # A token only for a frame that is neither forged nor replayed: nobody else can spend
-        # a vehicle's tokens; the seq is used up only when the frame gets one.
+        # a vehicle's tokens. The seq is used up only if the frame is taken.
         self.rate.take(claim.vehicle_id)
-        self.auth.commit(claim)
-        seconds = {"receive": upload.received - upload.started}
-        start = time.perf_counter()
-        frame = await loop.run_in_executor(
-            self._decoder, decode, upload.body, upload.compression, self.model.limits
-        )
-        seconds["decode"] = time.perf_counter() - start
-        self._check(frame, claim)
-        self.store.put(frame, len(upload.body))
+        before = self.auth.commit(claim)
+        try:
+            frame, seconds = await self._take(upload)
+        except BaseException:
+            self.auth.rollback(claim, before)
+            raise
         self._count_frame(frame, upload)
         await self.board.arrived()
         if self.area is None:
@@ -228,6 +267,18 @@ class FramePipeline:
             self._refresh(frame.vehicle_id)  # a neighbour came while this one was queued
         return answer
 
+    async def _take(self, upload: Upload) -> tuple[WireFrame, dict[str, float]]:
+        """Decode (in the decode pool), check against the headers and the edge, store."""
+        seconds = {"receive": upload.received - upload.started}
+        start = time.perf_counter()
+        frame = await asyncio.get_running_loop().run_in_executor(
+            self._decoder, decode, upload.body, upload.compression, self.model.limits
+        )
+        seconds["decode"] = time.perf_counter() - start
+        self._check(frame, upload.claim)
+        self.store.put(frame, len(upload.body))
+        return frame, seconds
+
     def _check(self, frame: WireFrame, claim: Claim) -> None:
         """The decoded frame agrees with its headers, is of a kind this edge takes, and was
         made by this edge's model on its grid with its channels (else 409)."""
@@ -243,6 +294,8 @@ class FramePipeline:
                 "kind", f"{frame.kind} frames are not accepted here ({list(self.settings.kinds)})"
             )
         check_model(self.model.loaded.detector, frame, self.model.model_id)
+        if isinstance(frame.payload, BoxesPayload):
+            _check_boxes(frame.payload, self.model.loaded.detector.config.max_detections)
 
     def _others(self, vehicle_id: str) -> list[WireFrame]:
         return [e.frame for e in self.store.all() if e.vehicle_id != vehicle_id]

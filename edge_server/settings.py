@@ -13,6 +13,7 @@ this model could ever send.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from functools import lru_cache
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -106,7 +107,24 @@ class EdgeSettings(BaseSettings):
     memory_budget_bytes: PositiveInt = Field(
         default=2048 * _MiB, description="Bound on bodies + decoding + store + fusion memory."
     )
-    max_in_flight: PositiveInt = Field(default=64, description="Frame requests handled at once.")
+    max_in_flight: PositiveInt = Field(
+        default=64, description="Verified frame requests handled at once."
+    )
+    body_timeout: PositiveFloat = Field(
+        default=2.0, description="Seconds a body may take on top of its size at min_body_rate."
+    )
+    min_body_rate: PositiveInt = Field(
+        default=125_000, description="Bytes/s a body must keep up (else 408; DSRC's 1 Mb/s)."
+    )
+    max_connections: PositiveInt = Field(
+        default=512, description="Open HTTP connections at once; more get 503 (uvicorn)."
+    )
+    header_bytes: PositiveInt = Field(
+        default=16384, description="Bytes of request line + headers at most (h11)."
+    )
+    header_timeout: PositiveFloat = Field(
+        default=5.0, description="Seconds a connection has to send a request's headers."
+    )
     decode_workers: PositiveInt = Field(default=2, description="Threads that decode frames.")
     inference_workers: PositiveInt = Field(default=1, description="Threads that fuse, detect.")
     queue_size: int = Field(default=32, ge=0, description="Fusions that may wait; then 503.")
@@ -130,6 +148,17 @@ class EdgeSettings(BaseSettings):
     log_level: Literal["critical", "error", "warning", "info", "debug"] = Field(
         default="info", description="Log level of the edge and uvicorn."
     )
+
+    def body_deadline(self, announced: int | None) -> Callable[[int], float]:
+        """Seconds a body may take, given what arrived so far: ``body_timeout`` plus its
+        announced size (or, chunked, what came so far plus one more chunk's worth) at
+        ``min_body_rate``."""
+
+        def deadline(received: int) -> float:
+            size = announced if announced is not None else received + 65536
+            return self.body_timeout + size / self.min_body_rate
+
+        return deadline
 
     @field_validator("kinds", "compressions", "dtypes", mode="before")
     @classmethod

@@ -1,15 +1,19 @@
 """Per-vehicle frame signatures (DESIGN.md §7, as IEEE 1609.2 signs every V2X message).
 
 V2X radios broadcast: a bearer token sent in clear is heard by every car in range, so the
-edge trusts a frame only if it carries its vehicle's Ed25519 signature over the vehicle id, the
-sequence number, the capture time and the compressed body. These ride in HTTP headers beside
-the body (:data:`HEADERS`), so the edge checks key, signature, seq and time before it
-decompresses anything; the decoded frame must then agree with the headers.
+edge trusts a frame only if it carries its vehicle's Ed25519 signature over everything that
+gives the request its meaning: the request it is (``POST /v1/frames``), the vehicle id, the
+sequence number, the capture time, the body's Content-Encoding and the compressed body. These
+ride in HTTP headers beside the body (:data:`HEADERS`), so the edge checks key, signature, seq
+and time before it decompresses anything; the decoded frame must then agree with the headers.
+(A listener who re-sends a captured frame under another Content-Encoding sends a forgery.)
 
 The signed message is fixed-layout, so no two parsers can read it differently::
 
-    b"fcooper-frame-v1\\0" | u8 len(vehicle_id) | vehicle_id (ASCII) | >u64 seq | >f8 t
-                         | sha256(body)
+    b"fcooper-frame-v2\\0POST /v1/frames\\0" | u8 len(vehicle_id) | vehicle_id (ASCII)
+        | >u64 seq | >f8 t | u8 len(encoding) | encoding (ASCII, lower case) | sha256(body)
+
+``seq`` is in the wire's range, 0..2**63-1; ``t`` finite.
 
 Keys are PEM files: a vehicle's private key (PKCS#8, unencrypted, mode 0600) and its public
 key (SubjectPublicKeyInfo), which the operator enrols at the edge.
@@ -33,6 +37,7 @@ from fcooper.errors import SignatureError
 
 __all__ = [
     "HEADERS",
+    "MAX_SEQ",
     "KeyPair",
     "SignatureError",
     "generate_keys",
@@ -44,7 +49,8 @@ __all__ = [
     "verify_frame",
 ]
 
-_DOMAIN = b"fcooper-frame-v1\0"
+_DOMAIN = b"fcooper-frame-v2\0POST /v1/frames\0"
+MAX_SEQ = (1 << 63) - 1  # the wire's seq range (fcooper.codec)
 SIGNATURE_BYTES = 64
 
 
@@ -59,20 +65,35 @@ class _Headers:
 HEADERS = _Headers()
 
 
-def signed_message(vehicle_id: str, seq: int, t: float, body: bytes) -> bytes:
-    """The exact bytes a vehicle signs for one frame (layout in the module docstring)."""
+def signed_message(
+    vehicle_id: str, seq: int, t: float, body: bytes, compression: str = "zstd"
+) -> bytes:
+    """The exact bytes a vehicle signs for one frame (layout in the module docstring);
+    ``compression`` is the body's Content-Encoding."""
     ident = vehicle_id.encode("ascii")
     if not 1 <= len(ident) <= 255:
         raise SignatureError(f"vehicle id of {len(ident)} bytes cannot be signed")
-    if not 0 <= seq < 1 << 64 or not math.isfinite(t):
-        raise SignatureError("seq must be in 0..2**64-1 and t finite")
+    if not 0 <= seq <= MAX_SEQ or not math.isfinite(t):
+        raise SignatureError("seq must be in 0..2**63-1 and t finite")
+    coding = compression.strip().lower().encode("ascii", "replace")
+    if not 1 <= len(coding) <= 255:
+        raise SignatureError(f"Content-Encoding of {len(coding)} bytes cannot be signed")
     digest = hashlib.sha256(body).digest()
-    return _DOMAIN + bytes([len(ident)]) + ident + struct.pack(">Qd", seq, t) + digest
+    fields = bytes([len(ident)]) + ident + struct.pack(">Qd", seq, t)
+    return _DOMAIN + fields + bytes([len(coding)]) + coding + digest
 
 
-def sign_frame(key: Ed25519PrivateKey, vehicle_id: str, seq: int, t: float, body: bytes) -> str:
-    """The base64 signature header value of one frame."""
-    signature = key.sign(signed_message(vehicle_id, seq, t, body))
+def sign_frame(
+    key: Ed25519PrivateKey,
+    vehicle_id: str,
+    seq: int,
+    t: float,
+    body: bytes,
+    compression: str = "zstd",
+) -> str:
+    """The base64 signature header value of one frame sent with Content-Encoding
+    ``compression``."""
+    signature = key.sign(signed_message(vehicle_id, seq, t, body, compression))
     return base64.b64encode(signature).decode("ascii")
 
 
@@ -96,14 +117,21 @@ def upload_headers(
         HEADERS.time: repr(t),
     }
     if key is not None:
-        headers[HEADERS.signature] = sign_frame(key, vehicle_id, seq, t, body)
+        headers[HEADERS.signature] = sign_frame(key, vehicle_id, seq, t, body, compression)
     return headers
 
 
 def verify_frame(
-    key: Ed25519PublicKey, signature: str, vehicle_id: str, seq: int, t: float, body: bytes
+    key: Ed25519PublicKey,
+    signature: str,
+    vehicle_id: str,
+    seq: int,
+    t: float,
+    body: bytes,
+    compression: str = "zstd",
 ) -> None:
-    """Raise :class:`SignatureError` unless ``signature`` (base64) is ``key``'s over the frame."""
+    """Raise :class:`SignatureError` unless ``signature`` (base64) is ``key``'s over the frame
+    sent with Content-Encoding ``compression``."""
     try:
         raw = base64.b64decode(signature.encode("ascii"), validate=True)
     except (ValueError, UnicodeEncodeError) as exc:
@@ -111,7 +139,7 @@ def verify_frame(
     if len(raw) != SIGNATURE_BYTES:
         raise SignatureError(f"signature of {len(raw)} bytes, expected {SIGNATURE_BYTES}")
     try:
-        key.verify(raw, signed_message(vehicle_id, seq, t, body))
+        key.verify(raw, signed_message(vehicle_id, seq, t, body, compression))
     except InvalidSignature:
         raise SignatureError("signature does not verify with this vehicle's key") from None
 

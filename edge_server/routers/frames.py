@@ -1,9 +1,12 @@
 """``POST /v1/frames``: one signed vehicle frame in, its fused boxes out.
 
-The order of the checks is the order of their cost: headers (signature headers and key: 401;
-Content-Encoding: 415; Content-Length: 413), then a place in flight and a rate token (503,
-429), all before the body is read; then the body under its cap (413), and the pipeline
-(:mod:`edge_server.pipeline`: signature 403, replay 409, decode 400, model 409, ...).
+The order of the checks is the order of their cost: headers (signature headers: 401; key: 403
+``forged``, as a forgery; Content-Encoding: 415; Content-Length: 413) and whether the edge
+could take a frame now (503), all before the body is read; then the body under its cap (413)
+and its deadline (408: a minimum rate, so a stalled sender cannot hold a request open), the
+signature and the replay order (403, 409); only then a place in flight and a rate token (503,
+429), so that only verified frames ever count against the edge's capacity; then the pipeline
+(:mod:`edge_server.pipeline`: decode 400, model 409, ...).
 """
 
 from __future__ import annotations
@@ -40,7 +43,7 @@ _BODY = {
     "/v1/frames",
     response_model=FrameResult,
     openapi_extra=_BODY,
-    responses={code: _ERROR for code in (400, 401, 403, 409, 413, 415, 429, 503)},
+    responses={code: _ERROR for code in (400, 401, 403, 408, 409, 413, 415, 429, 503)},
 )
 async def post_frame(request: Request, state: StateDep) -> FrameResult:
     """Store the frame as its vehicle's latest, wait for its capture slot's neighbours (up to
@@ -50,8 +53,10 @@ async def post_frame(request: Request, state: StateDep) -> FrameResult:
     key = state.auth.precheck(claim)
     compression = content_encoding(request.headers, state.settings.compressions)
     limit = state.model.max_body_bytes
-    check_length(request.headers, limit)
+    length = check_length(request.headers, limit)
+    state.pipeline.precheck()
+    body = await read_body(request, limit, state.settings.body_deadline(length))
+    upload = Upload(claim, key, body, compression, started, time.perf_counter())
+    await state.pipeline.verify(upload)
     async with state.pipeline.admit(claim):
-        body = await read_body(request, limit)
-        upload = Upload(claim, key, body, compression, started, time.perf_counter())
         return await state.pipeline.handle(upload)

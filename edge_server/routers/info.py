@@ -38,8 +38,8 @@ def _auth(state: EdgeState) -> AuthInfo:
         mode="unsigned" if s.allow_unsigned else "signed",
         algorithm="Ed25519",
         headers=asdict(HEADERS),
-        signed_message="b'fcooper-frame-v1\\0' | u8 len(id) | id | >u64 seq | >f8 t | "
-        "sha256(body) (fcooper.signing)",
+        signed_message="b'fcooper-frame-v2\\0POST /v1/frames\\0' | u8 len(id) | id | >u64 seq | "
+        ">f8 t | u8 len(encoding) | Content-Encoding | sha256(body) (fcooper.signing)",
         replay="per vehicle, seq must increase and t must not go back",
         clock_window_s=s.clock_window,
         warning=UNSIGNED_WARNING if s.allow_unsigned else None,

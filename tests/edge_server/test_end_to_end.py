@@ -166,4 +166,10 @@ def test_an_unenrolled_sender_is_refused(
         HEADERS.signature: signature,
     }
     refused = client.post("/v1/frames", content=body, headers=headers)
-    assert refused.status_code == 401 and refused.json()["error"] == "unknown_vehicle"
+    # The answer of a forgery, word for word: answers do not tell which ids are enrolled.
+    # (car0's seq and time far ahead of its others, so that it is the signature that fails)
+    ahead = {HEADERS.vehicle: "car0", HEADERS.seq: str(10**12), HEADERS.time: "1e12"}
+    forged = client.post("/v1/frames", content=body, headers=headers | ahead)
+    assert refused.status_code == forged.status_code == 403
+    assert refused.json()["error"] == forged.json()["error"] == "forged"
+    assert refused.json()["detail"].replace("car9", "car0") == forged.json()["detail"]

@@ -35,7 +35,7 @@ CASES = [
     (HeaderError("X-FCooper-Seq", "bad"), 400, "header", "X-FCooper-Seq"),
     (ModelMismatchError("model", "a", "b"), 409, "model", "model"),
     (UnsignedError("no signature"), 401, "unsigned", None),
-    (UnknownVehicleError("who?"), 401, "unknown_vehicle", None),
+    (UnknownVehicleError("who?"), 403, "forged", None),  # no id oracle
     (SignatureError("does not verify"), 403, "forged", None),
     (ReplayError("old", "X-FCooper-Seq"), 409, "replay", "X-FCooper-Seq"),
     (StaleError("late", "X-FCooper-Time"), 409, "stale", "X-FCooper-Time"),

@@ -58,11 +58,16 @@ def test_malformed_signatures_and_keys(tmp_path: Path) -> None:
 
 
 def test_the_message_layout_is_fixed() -> None:
-    message = signed_message("ab", 1, 0.5, b"")
-    assert message.startswith(b"fcooper-frame-v1\x00\x02ab\x00\x00\x00\x00\x00\x00\x00\x01")
-    assert len(message) == 17 + 1 + 2 + 8 + 8 + 32
-    with pytest.raises(SignatureError):
-        signed_message("ab", -1, 0.5, b"")
+    message = signed_message("ab", 1, 0.5, b"", "gzip")
+    domain = b"fcooper-frame-v2\x00POST /v1/frames\x00"
+    assert message.startswith(domain + b"\x02ab\x00\x00\x00\x00\x00\x00\x00\x01")
+    assert message[len(domain) + 1 + 2 + 8 + 8 :][:5] == b"\x04gzip"
+    assert len(message) == len(domain) + 1 + 2 + 8 + 8 + 1 + 4 + 32
+    assert signed_message("ab", 1, 0.5, b"") != signed_message("ab", 1, 0.5, b"", "gzip")
+    signed_message("ab", (1 << 63) - 1, 0.5, b"")  # the wire's largest seq
+    for seq in (-1, 1 << 63):
+        with pytest.raises(SignatureError):
+            signed_message("ab", seq, 0.5, b"")
     with pytest.raises(SignatureError):
         signed_message("ab", 1, float("nan"), b"")
 
@@ -75,5 +80,7 @@ def test_upload_headers_carry_the_claim_and_a_signature_that_verifies(tmp_path: 
     assert headers["Content-Encoding"] == "gzip"
     assert (headers[HEADERS.vehicle], int(headers[HEADERS.seq])) == ("car0", 7)
     assert float(headers[HEADERS.time]) == t
-    verify_frame(public, headers[HEADERS.signature], "car0", 7, t, body)
+    verify_frame(public, headers[HEADERS.signature], "car0", 7, t, body, "gzip")
+    with pytest.raises(SignatureError):  # the encoding is signed: another one is a forgery
+        verify_frame(public, headers[HEADERS.signature], "car0", 7, t, body, "zstd")
     assert HEADERS.signature not in upload_headers(None, "car0", 7, t, body)

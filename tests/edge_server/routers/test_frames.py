@@ -50,8 +50,10 @@ def _mutate(body: bytes, change: Callable[[dict[str, Any]], None]) -> bytes:
 async def _post(
     client: httpx.AsyncClient, fleet: Fleet, vid: str, seq: int, body: bytes, **headers: str
 ) -> httpx.Response:
-    """Post ``body`` signed correctly by ``vid`` as frame ``seq`` (capture time ``seq``)."""
-    signed = fleet.headers(vid, seq, float(seq), body) | headers
+    """Post ``body`` signed correctly by ``vid`` as frame ``seq`` (capture time ``seq``), with
+    ``headers`` (a Content-Encoding among them is signed)."""
+    encoding = headers.get("Content-Encoding", "zstd")
+    signed = fleet.headers(vid, seq, float(seq), body, encoding=encoding) | headers
     return await client.post("/v1/frames", content=body, headers=signed)
 
 
@@ -254,10 +256,11 @@ async def test_the_body_cap_holds_before_and_while_reading(edge: EdgeFactory, fl
         ({HEADERS.signature: None}, 401, "unsigned"),
         ({HEADERS.vehicle: None}, 401, "unsigned"),
         ({"signer": "car1"}, 403, "forged"),  # car0's frame signed with car1's key
-        ({"vehicle": "mallory"}, 401, "unknown_vehicle"),
+        ({"vehicle": "mallory"}, 403, "forged"),  # not enrolled: the answer of a forgery
         ({HEADERS.signature: "AAAA"}, 403, "forged"),
         ({"tamper": True}, 403, "forged"),  # the body changed after signing
         ({HEADERS.seq: "-1"}, 400, "header"),
+        ({HEADERS.seq: str(1 << 63)}, 400, "header"),  # past the wire's range
         ({HEADERS.time: "nan"}, 400, "header"),
         ({"Content-Encoding": "br"}, 415, "encoding"),
         ({"Content-Encoding": None}, 415, "encoding"),

@@ -1,0 +1,206 @@
+"""The edge under attack, against a real ``edge-server serve`` (uvicorn) on 127.0.0.1: each test
+reproduces an attack an outsider (no key) or an on-path listener can make, then checks that
+legitimate vehicles are still served and nothing of theirs is lost (docs/edge.md, threat
+model)."""
+
+from __future__ import annotations
+
+import socket
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import httpx
+import numpy as np
+import pytest
+from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
+
+from fcooper.codec import BoxesPayload, WireFrame, encode
+from fcooper.signing import HEADERS, upload_headers
+
+from ..conftest import EdgeStarter
+from .conftest import Fleet
+
+pytestmark = pytest.mark.slow
+
+# Short deadlines, so that the tests see them expire: a body has 1 s plus its size at 10 MB/s,
+# headers 1 s.
+DEADLINES = ("--body-timeout", "1", "--min-body-rate", "10000000", "--header-timeout", "1")
+
+
+@pytest.fixture(scope="module")
+def edge_url(
+    serve_edge: EdgeStarter, tiny_weights: Path, keys: tuple[Path, dict[str, Ed25519PrivateKey]]
+) -> Iterator[tuple[str, list[str]]]:
+    options = ("--weights", str(tiny_weights), "--fusion", "receiver", *DEADLINES)
+    with serve_edge(keys[0], *options) as (url, log):
+        yield url, log
+
+
+@pytest.fixture
+def client(edge_url: tuple[str, list[str]]) -> Iterator[httpx.Client]:
+    with httpx.Client(base_url=edge_url[0], timeout=30) as c:
+        yield c
+
+
+_SEQ = iter(range(1, 10**9))
+
+
+def _post(client: httpx.Client, fleet: Fleet, vid: str = "car0", **kw: Any) -> httpx.Response:
+    """A fresh valid frame of ``vid`` (seq and time moving on across the module)."""
+    seq = next(_SEQ)
+    return client.post("/v1/frames", **fleet.upload(vid, seq, float(seq), **kw))
+
+
+def _connect(url: str) -> socket.socket:
+    host, port = url.removeprefix("http://").split(":")
+    sock = socket.create_connection((host, int(port)), timeout=10)
+    return sock
+
+
+def _half_open(url: str, vid: str = "car0", length: int = 8_000_000) -> socket.socket:
+    """Headers of an upload announcing ``length`` bytes, then nothing: no key needed."""
+    sock = _connect(url)
+    head = (
+        f"POST /v1/frames HTTP/1.1\r\nHost: edge\r\nContent-Encoding: zstd\r\n"
+        f"Content-Length: {length}\r\n{HEADERS.vehicle}: {vid}\r\n"
+        f"{HEADERS.seq}: {(1 << 63) - 1}\r\n{HEADERS.time}: 1e308\r\n"
+        f"{HEADERS.signature}: {'A' * 86}==\r\n\r\n"
+    )
+    sock.sendall(head.encode())
+    return sock
+
+
+def _closed_within(sock: socket.socket, seconds: float) -> tuple[bool, bytes]:
+    """Whether the server closed ``sock`` within ``seconds``, and what it sent before."""
+    sock.settimeout(seconds)
+    got = b""
+    try:
+        while chunk := sock.recv(65536):
+            got += chunk
+    except TimeoutError:
+        return False, got
+    except ConnectionResetError:
+        pass
+    return True, got
+
+
+def test_half_open_uploads_without_a_key_stop_nobody(
+    edge_url: tuple[str, list[str]], client: httpx.Client, fleet: Fleet
+) -> None:
+    url, _ = edge_url
+    attackers = [_half_open(url, f"car{k % 4}") for k in range(50)]
+    try:
+        answers = [_post(client, fleet, vid) for vid in ("car0", "car1", "car2", "car0")]
+        assert [a.status_code for a in answers] == [200] * 4, [a.text for a in answers]
+        # Each stalled body is cut at its deadline (1 s + 8 MB at 10 MB/s) with a 408.
+        closed, got = _closed_within(attackers[0], 10.0)
+        assert closed and b" 408 " in got.split(b"\r\n")[0] and b"body_timeout" in got
+    finally:
+        for sock in attackers:
+            sock.close()
+    # The seq and time the attackers claimed were never recorded: car0 goes on as before.
+    assert _post(client, fleet, "car0").status_code == 200
+
+
+def test_headers_sent_slowly_or_endlessly_are_cut_off(
+    edge_url: tuple[str, list[str]], client: httpx.Client, fleet: Fleet
+) -> None:
+    url, _ = edge_url
+    slow = [_connect(url) for _ in range(50)]
+    for sock in slow:
+        sock.sendall(b"POST /v1/frames HTTP/1.1\r\nHost: edge\r\nX-Slow: a")  # never ends
+    endless = _connect(url)
+    endless.sendall(b"GET /healthz HTTP/1.1\r\nHost: edge\r\nX-Big: " + b"a" * 100_000)
+    try:
+        assert _post(client, fleet).status_code == 200
+        closed, got = _closed_within(endless, 5.0)  # past header_bytes: refused at once
+        assert closed and got.startswith(b"HTTP/1.1 4")
+        start = time.perf_counter()
+        closed, _ = _closed_within(slow[0], 5.0)  # the header deadline (1 s) closes them
+        assert closed and time.perf_counter() - start < 5.0
+        assert all(_closed_within(sock, 2.0)[0] for sock in slow[1:])
+        assert client.get("/healthz").status_code == 200
+    finally:
+        for sock in (*slow, endless):
+            sock.close()
+
+
+def test_a_late_frame_of_2000_boxes_is_refused_at_once(client: httpx.Client, fleet: Fleet) -> None:
+    """Late fusion's NMS is quadratic in boxes: a frame holds at most the detector's
+    ``max_detections`` (the tiny preset's 100), refused before any fusion."""
+    rng = np.random.default_rng(0)
+    boxes = np.column_stack(
+        [
+            rng.uniform(-14, 14, (2000, 2)),
+            np.full((2000, 1), -1.0),
+            np.tile([4.0, 1.8, 1.5], (2000, 1)),
+            rng.uniform(-3, 3, (2000, 1)),
+        ]
+    ).astype(np.float32)
+    seq = next(_SEQ)
+    payload = BoxesPayload(boxes, rng.uniform(0.5, 1, 2000).astype(np.float32))
+    frame = WireFrame("car1", seq, float(seq), (0.0,) * 6, fleet.loaded.model_id, payload)
+    body = encode(frame)
+    start = time.perf_counter()
+    refused = client.post(
+        "/v1/frames", content=body, headers=fleet.headers("car1", seq, float(seq), body)
+    )
+    assert time.perf_counter() - start < 2.0
+    assert refused.status_code == 400 and refused.json()["field"] == "boxes", refused.text
+    # Not taken, so its seq is not spent: the vehicle's next frame goes through.
+    assert _post(client, fleet, "car1").status_code == 200
+
+
+def test_a_listener_cannot_spend_a_vehicles_seq(client: httpx.Client, fleet: Fleet) -> None:
+    """A captured frame re-sent under another Content-Encoding is a forgery (the encoding is
+    signed), and a frame that fails to decode does not use up its seq."""
+    seq = next(_SEQ)
+    body = fleet.body("car2", seq, float(seq))
+    headers = fleet.headers("car2", seq, float(seq), body)
+    swapped = client.post(
+        "/v1/frames", content=body, headers=headers | {"Content-Encoding": "gzip"}
+    )
+    assert swapped.status_code == 403 and swapped.json()["error"] == "forged"
+    genuine = client.post("/v1/frames", content=body, headers=headers)
+    assert genuine.status_code == 200, genuine.text
+    # The vehicle's own frame whose headers disagree with it: refused, and the seq stays free.
+    seq = next(_SEQ)
+    body = fleet.body("car2", seq, float(seq))
+    wrong = upload_headers(fleet.private["car2"], "car2", seq, float(seq) + 0.5, body)
+    assert client.post("/v1/frames", content=body, headers=wrong).status_code == 400
+    right = client.post(
+        "/v1/frames", content=body, headers=fleet.headers("car2", seq, float(seq), body)
+    )
+    assert right.status_code == 200, right.text
+
+
+def test_a_seq_past_the_wire_locks_nobody_out(client: httpx.Client, fleet: Fleet) -> None:
+    seq = 1 << 63
+    body = fleet.body("car3", 1, 1.0)
+    headers = fleet.headers("car3", 1, 1.0, body) | {HEADERS.seq: str(seq)}
+    refused = client.post("/v1/frames", content=body, headers=headers)
+    assert refused.status_code == 400 and refused.json()["field"] == HEADERS.seq
+    assert _post(client, fleet, "car3").status_code == 200
+
+
+def test_a_client_gone_mid_body_is_not_an_internal_error(
+    edge_url: tuple[str, list[str]], client: httpx.Client, fleet: Fleet
+) -> None:
+    url, log = edge_url
+    seq = next(_SEQ)
+    body = fleet.body("car0", seq, float(seq))
+    headers = fleet.headers("car0", seq, float(seq), body)
+    sock = _connect(url)
+    head = "".join(f"{k}: {v}\r\n" for k, v in headers.items())
+    request = f"POST /v1/frames HTTP/1.1\r\nHost: edge\r\nContent-Length: {len(body)}\r\n"
+    sock.sendall(f"{request}{head}\r\n".encode() + body[: len(body) // 2])
+    sock.close()
+    time.sleep(0.5)
+    metrics = client.get("/metrics").text
+    assert 'fcooper_rejections_total{field="body",reason="disconnected"}' in metrics
+    assert 'reason="internal"' not in metrics
+    assert not any("Traceback" in line or "unexpected" in line for line in log)
+    # The frame was never taken: sent again in full, it is.
+    assert client.post("/v1/frames", content=body, headers=headers).status_code == 200
