@@ -49,8 +49,11 @@ services:
       # Every `edge-server serve` option is an FCOOPER_EDGE_* variable (docs/edge.md).
       FCOOPER_EDGE_SLOT_WAIT: ${FCOOPER_EDGE_SLOT_WAIT:-0.5}  # 3 cars on one DSRC channel
       FCOOPER_EDGE_LOG_LEVEL: ${FCOOPER_EDGE_LOG_LEVEL:-info}
+      # each vehicle's last seq and time, so that a restart takes no replayed frame
+      FCOOPER_EDGE_REPLAY_FILE: /var/lib/fcooper/edge-state/replay.json
     volumes:
       - edge-keys:/var/lib/fcooper/edge-keys:ro  # public keys only
+      - edge-state:/var/lib/fcooper/edge-state
     ports:
       - "${FCOOPER_EDGE_PUBLISH:-8000}:8000"
     healthcheck:
@@ -161,6 +164,7 @@ services:
 
 volumes:
   edge-keys:
+  edge-state:
   fleet-data:
   prometheus-data:
   grafana-data:

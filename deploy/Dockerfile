@@ -56,7 +56,7 @@ COPY deploy/fleet/ /opt/fcooper/bin/
 # Non-root; the volume mount points exist and belong to it, so that fresh named volumes
 # (which take the image's ownership) are writable.
 RUN useradd --system --uid 10001 --user-group --home-dir /var/lib/fcooper --no-create-home fcooper \
-    && mkdir -p /var/lib/fcooper/edge-keys /var/lib/fcooper/fleet \
+    && mkdir -p /var/lib/fcooper/edge-keys /var/lib/fcooper/edge-state /var/lib/fcooper/fleet \
     && chown -R fcooper:fcooper /var/lib/fcooper \
     && chmod 0755 /opt/fcooper/bin/*.sh
 USER fcooper

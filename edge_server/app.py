@@ -47,9 +47,9 @@ def _build_state(settings: EdgeSettings, model: EdgeModel, metrics: EdgeMetrics)
     replay_entries = 16 * settings.max_vehicles if settings.allow_unsigned else None
     auth = Authenticator(
         KeyRing(None if settings.allow_unsigned else settings.keys_dir),
-        ReplayGuard(max_entries=replay_entries),
+        ReplayGuard(max_entries=replay_entries, path=settings.replay_file),
         allow_unsigned=settings.allow_unsigned,
-        clock_window=settings.clock_window,
+        clock_window=settings.clock_window or None,
     )
     rate = RateLimiter(settings.rate_limit_hz, settings.rate_burst)
     pool = InferencePool(
@@ -68,11 +68,12 @@ def _build_state(settings: EdgeSettings, model: EdgeModel, metrics: EdgeMetrics)
 
 
 async def _sweep(state: EdgeState) -> None:
-    """Evict silent vehicles even when no request comes to do it."""
+    """Evict silent vehicles even when no request comes to do it; keep the replay file."""
     period = min(1.0, state.settings.ttl / 2)
     while True:
         await asyncio.sleep(period)
         state.store.evict_expired()
+        await asyncio.to_thread(state.auth.replay.save)
 
 
 def create_app(settings: EdgeSettings | None = None, *, model: EdgeModel | None = None) -> FastAPI:
@@ -102,6 +103,7 @@ def create_app(settings: EdgeSettings | None = None, *, model: EdgeModel | None 
             with contextlib.suppress(asyncio.CancelledError):
                 await sweeper
             await asyncio.to_thread(state.pipeline.close)
+            await asyncio.to_thread(state.auth.replay.save)
 
     app = FastAPI(
         title="F-Cooper edge",

@@ -21,9 +21,10 @@ every V2X message) and the operator enrols its public key as ``<keys_dir>/<vehic
    wire's ranges (seq above 2**63-1) are refused before anything is recorded.
    The replay table outlives the store's TTL (a frame replayed after its vehicle was evicted
    is still refused) and holds one entry per vehicle ever verified, so it is bounded by the
-   enrolled keys (unsigned mode: by ``max_entries``, oldest forgotten first). It lives in the
-   process: after a restart a frame recorded before it would be taken once more, unless
-   ``clock_window`` bounds how old a capture may be.
+   enrolled keys (unsigned mode: by ``max_entries``, oldest forgotten first). With
+   ``replay_file`` it survives a restart; without, a frame recorded before the restart could
+   be taken once more after it, if its capture time is still within ``clock_window`` (30 s by
+   default) of the edge's clock.
 
 Enrolment takes effect without a restart (an unknown id is looked up in ``keys_dir`` on a
 miss); removing a key takes a restart. With ``allow_unsigned`` the signature is not checked at
@@ -32,10 +33,12 @@ all (local demos): vehicle, seq and time headers are still required and still ch
 
 from __future__ import annotations
 
+import json
 import logging
 import math
 import re
 import shutil
+import threading
 import time
 from collections import OrderedDict
 from collections.abc import Callable, Mapping
@@ -158,11 +161,37 @@ class KeyRing:
 
 
 class ReplayGuard:
-    """The last verified (seq, t) per vehicle; seq must increase, t must not go back."""
+    """The last verified (seq, t) per vehicle; seq must increase, t must not go back.
 
-    def __init__(self, max_entries: int | None = None) -> None:
+    With ``path`` the table is read from it at start and written to it (atomically, when it
+    changed) by :meth:`save`, which the edge calls every second and at shutdown: a frame
+    taken before a restart is refused after it (frames of the last second before a crash
+    excepted: the clock window bounds those)."""
+
+    def __init__(self, max_entries: int | None = None, path: Path | None = None) -> None:
         self._last: OrderedDict[str, tuple[int, float]] = OrderedDict()
         self._max = max_entries
+        self._path = path
+        self._dirty = False
+        self._lock = threading.Lock()
+        if path is not None and path.exists():
+            self._last.update(_read_replay(path))
+            log.info("replay state of %d vehicles from %s", len(self._last), path)
+
+    def save(self) -> None:
+        """Write the table to ``path`` if it changed since the last save (from any thread)."""
+        if self._path is None or not self._dirty:
+            return
+        with self._lock:
+            self._dirty = False
+            snapshot = {vid: [seq, t] for vid, (seq, t) in list(self._last.items())}
+        tmp = self._path.with_name(self._path.name + ".tmp")
+        try:
+            tmp.write_text(json.dumps(snapshot))
+            tmp.replace(self._path)
+        except OSError as exc:  # the edge goes on serving; the next change tries again
+            self._dirty = True
+            log.warning("replay state not saved to %s: %s", self._path, exc)
 
     def check(self, claim: Claim) -> None:
         last = self._last.get(claim.vehicle_id)
@@ -183,10 +212,12 @@ class ReplayGuard:
         what the vehicle's entry was (for :meth:`rollback`)."""
         self.check(claim)
         before = self._last.get(claim.vehicle_id)
-        self._last[claim.vehicle_id] = (claim.seq, claim.t)
-        self._last.move_to_end(claim.vehicle_id)
-        while self._max is not None and len(self._last) > self._max:
-            self._last.popitem(last=False)
+        with self._lock:
+            self._last[claim.vehicle_id] = (claim.seq, claim.t)
+            self._last.move_to_end(claim.vehicle_id)
+            while self._max is not None and len(self._last) > self._max:
+                self._last.popitem(last=False)
+            self._dirty = True
         return before
 
     def rollback(self, claim: Claim, before: tuple[int, float] | None) -> None:
@@ -194,10 +225,12 @@ class ReplayGuard:
         of the vehicle has been recorded since."""
         if self._last.get(claim.vehicle_id) != (claim.seq, claim.t):
             return
-        if before is None:
-            del self._last[claim.vehicle_id]
-        else:
-            self._last[claim.vehicle_id] = before
+        with self._lock:
+            if before is None:
+                del self._last[claim.vehicle_id]
+            else:
+                self._last[claim.vehicle_id] = before
+            self._dirty = True
 
 
 class Authenticator:
@@ -268,6 +301,20 @@ class Authenticator:
         """The committed frame was not taken after all (it failed to decode, or disagreed
         with its headers): its seq is free again."""
         self.replay.rollback(claim, before)
+
+
+def _read_replay(path: Path) -> dict[str, tuple[int, float]]:
+    """The replay file's table, or :class:`SignatureError` naming the file."""
+    try:
+        raw = json.loads(path.read_text())
+        table = {str(vid): (int(seq), float(t)) for vid, (seq, t) in raw.items()}
+    except (OSError, ValueError, TypeError, AttributeError) as exc:
+        raise SignatureError(f"{path}: not a replay file ({exc})") from None
+    if not all(
+        _VEHICLE_ID.fullmatch(vid) and 0 <= seq <= MAX_SEQ for vid, (seq, _) in table.items()
+    ):
+        raise SignatureError(f"{path}: not a replay file (an id or seq out of range)")
+    return table
 
 
 def _refused(claim: Claim) -> str:

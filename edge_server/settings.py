@@ -142,8 +142,17 @@ class EdgeSettings(BaseSettings):
     rate_burst: PositiveInt = Field(default=3, description="Frames a vehicle may send at once.")
     keys_dir: Path | None = Field(default=None, description="Enrolled keys, <vehicle_id>.pub.")
     allow_unsigned: bool = Field(default=False, description="Take unsigned frames (demos only).")
-    clock_window: PositiveFloat | None = Field(
-        default=None, description="Refuse capture times this far (s) from the wall clock."
+    # Vehicles and edge on one clock (GPS time, DESIGN.md's shared clock): a capture time more
+    # than this from the edge's wall clock is refused, which also bounds how old a frame an
+    # edge restarted without its replay file could take once more.
+    clock_window: float = Field(
+        default=30.0,
+        ge=0,
+        description="Refuse capture times further (s) from the edge's wall clock (0: off).",
+    )
+    replay_file: Path | None = Field(
+        default=None,
+        description="Keep each vehicle's last seq and time here across restarts (JSON).",
     )
     log_level: Literal["critical", "error", "warning", "info", "debug"] = Field(
         default="info", description="Log level of the edge and uvicorn."

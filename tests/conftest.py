@@ -39,14 +39,15 @@ EdgeStarter = Callable[..., AbstractContextManager[tuple[str, list[str]]]]
 @contextmanager
 def _serve_edge(keys_dir: Path, *options: str) -> Iterator[tuple[str, list[str]]]:
     """``edge-server serve`` of this Python on a free port of 127.0.0.1, reading enrolled keys
-    from ``keys_dir``: no ``FCOOPER_EDGE_*`` of the environment, TTL 600 s, no rate limit, one
-    torch thread, then ``options``. Yields its base URL and its log lines (stderr, drained to
-    the end so the pipe never fills); stops it with SIGTERM (SIGKILL after 30 s) and checks
-    that it shut down cleanly."""
+    from ``keys_dir``: no ``FCOOPER_EDGE_*`` of the environment, TTL 600 s, no rate limit, no
+    clock window, one torch thread, then ``options``. Yields its base URL and its log lines
+    (stderr, drained to the end so the pipe never fills); stops it with SIGTERM (SIGKILL
+    after 30 s) and checks that it shut down cleanly."""
     env = {k: v for k, v in os.environ.items() if not k.startswith("FCOOPER_EDGE")}
     command = [sys.executable, "-c", "from edge_server.cli import main; main()", "serve"]
     command += ["--port", "0", "--keys-dir", str(keys_dir), "--ttl", "600"]
-    command += ["--rate-limit-hz", "0", "--torch-threads", "1", *options]
+    # No clock window: tests send the times of recorded scenes (0.0, 1.0, ...), not GPS time.
+    command += ["--rate-limit-hz", "0", "--torch-threads", "1", "--clock-window", "0", *options]
     process = subprocess.Popen(command, stderr=subprocess.PIPE, text=True, env=env)
     log: list[str] = []
     url: list[str] = []

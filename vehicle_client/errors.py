@@ -19,10 +19,12 @@ What each refusal does (:func:`action_for`), by the edge's ``error`` code (docs/
   broken response (the request may never have reached the edge);
 - **stop the fleet**: 409 ``model`` (the paper's "same model" assumption is broken: every
   frame would be refused), 415 ``encoding`` (the codec chosen is not taken);
-- **stop the vehicle**: 401 ``unsigned`` / ``unknown_vehicle``, 403 ``forged`` (its key is
-  wrong or not enrolled; the others may be fine);
-- **skip the frame**: every other 4xx (400 invalid frame, 409 ``replay`` / ``stale``, 413
-  too large) and 5xx, and a timeout: the next capture is a new frame.
+- **stop the vehicle**: 401 ``unsigned``, 403 ``forged`` (its key is wrong or not enrolled:
+  the edge gives one answer for both; ``unknown_vehicle`` from edges before that); the
+  others may be fine;
+- **skip the frame**: every other 4xx (400 invalid frame, 408 ``body_timeout``, 409
+  ``replay`` / ``stale``, 413 too large) and 5xx, and a timeout: the next capture is a new
+  frame.
 
 4xx are never retried: the same request would be refused again.
 """

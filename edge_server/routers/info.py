@@ -41,7 +41,7 @@ def _auth(state: EdgeState) -> AuthInfo:
         signed_message="b'fcooper-frame-v2\\0POST /v1/frames\\0' | u8 len(id) | id | >u64 seq | "
         ">f8 t | u8 len(encoding) | Content-Encoding | sha256(body) (fcooper.signing)",
         replay="per vehicle, seq must increase and t must not go back",
-        clock_window_s=s.clock_window,
+        clock_window_s=s.clock_window or None,
         warning=UNSIGNED_WARNING if s.allow_unsigned else None,
     )
 

@@ -75,9 +75,13 @@ def test_only_named_volumes_no_host_paths(config: dict[str, Any]) -> None:
         for volume in service.get("volumes", []):
             assert volume["type"] == "volume", (name, volume)
             assert volume["source"] in declared, (name, volume)
-    # Private keys stay with the fleet: the edge gets the public ones, read-only.
+    # Private keys stay with the fleet: the edge gets the public ones, read-only, and a volume
+    # of its own for the replay state that outlives a restart.
     edge = config["services"]["edge"]["volumes"]
-    assert [(v["source"], v.get("read_only")) for v in edge] == [("edge-keys", True)]
+    assert [(v["source"], bool(v.get("read_only"))) for v in edge] == [
+        ("edge-keys", True),
+        ("edge-state", False),
+    ]
     for name in ("edge", "link", "prometheus", "grafana"):
         assert "fleet-data" not in {
             v["source"] for v in config["services"][name].get("volumes", [])

@@ -131,6 +131,7 @@ def settings(tiny_weights: Path, keys: tuple[Path, dict[str, Ed25519PrivateKey]]
         slot_wait=0.0,
         rate_limit_hz=0.0,
         fusion="receiver",
+        clock_window=0.0,  # the tests' frames carry scene times (0.0, 1.0, ...), not GPS time
     )
 
 

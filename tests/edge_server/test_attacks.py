@@ -204,3 +204,21 @@ def test_a_client_gone_mid_body_is_not_an_internal_error(
     assert not any("Traceback" in line or "unexpected" in line for line in log)
     # The frame was never taken: sent again in full, it is.
     assert client.post("/v1/frames", content=body, headers=headers).status_code == 200
+
+
+def test_a_frame_taken_before_a_restart_is_refused_after_it(
+    serve_edge: EdgeStarter,
+    tiny_weights: Path,
+    keys: tuple[Path, dict[str, Ed25519PrivateKey]],
+    fleet: Fleet,
+    tmp_path: Path,
+) -> None:
+    options = ("--weights", str(tiny_weights), "--replay-file", str(tmp_path / "replay.json"))
+    body = fleet.body("car0", 7, 7.0)
+    headers = fleet.headers("car0", 7, 7.0, body)
+    with serve_edge(keys[0], *options) as (url, _):
+        taken = httpx.post(f"{url}/v1/frames", content=body, headers=headers, timeout=30)
+        assert taken.status_code == 200, taken.text
+    with serve_edge(keys[0], *options) as (url, _):  # restarted: a listener replays the frame
+        again = httpx.post(f"{url}/v1/frames", content=body, headers=headers, timeout=30)
+        assert again.status_code == 409 and again.json()["error"] == "replay", again.text

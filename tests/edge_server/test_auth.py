@@ -6,8 +6,9 @@ from pathlib import Path
 
 import pytest
 
-from edge_server.auth import Claim, KeyRing, ReplayGuard, enroll, read_claim
-from edge_server.errors import HeaderError, ReplayError, UnsignedError
+from edge_server.auth import Authenticator, Claim, KeyRing, ReplayGuard, enroll, read_claim
+from edge_server.errors import HeaderError, ReplayError, StaleError, UnsignedError
+from edge_server.settings import EdgeSettings
 from fcooper.errors import SignatureError
 from fcooper.signing import HEADERS, generate_keys
 
@@ -58,3 +59,32 @@ def test_replay_guard_orders_seq_and_time() -> None:
     guard.commit(Claim("car1", 0, 0.0, None))
     guard.commit(Claim("car2", 0, 0.0, None))  # past max_entries: the oldest (car0) goes
     guard.check(Claim("car0", 0, 0.0, None))
+
+
+def test_replay_state_survives_in_its_file(tmp_path: Path) -> None:
+    path = tmp_path / "replay.json"
+    guard = ReplayGuard(path=path)
+    guard.save()  # nothing changed: nothing written
+    assert not path.exists()
+    before = guard.commit(Claim("car0", 5, 10.0, None))
+    guard.rollback(Claim("car0", 5, 10.0, None), before)  # not taken after all: seq 5 free
+    guard.commit(Claim("car0", 5, 10.0, None))
+    guard.save()
+    again = ReplayGuard(path=path)  # the edge restarted
+    with pytest.raises(ReplayError):
+        again.check(Claim("car0", 5, 10.0, None))
+    again.check(Claim("car0", 6, 11.0, None))
+    path.write_text('{"car0": [5]}')
+    with pytest.raises(SignatureError, match=r"replay\.json: not a replay file"):
+        ReplayGuard(path=path)
+
+
+def test_the_clock_window_is_on_by_default() -> None:
+    now = 1_700_000_000.0
+    auth = Authenticator(
+        KeyRing(None), ReplayGuard(), allow_unsigned=True, clock_window=30.0, wall_clock=lambda: now
+    )
+    auth.check(Claim("car0", 1, now - 29.0, None))
+    with pytest.raises(StaleError):
+        auth.check(Claim("car0", 1, now - 31.0, None))  # a frame recorded long ago
+    assert EdgeSettings(allow_unsigned=True).clock_window == 30.0

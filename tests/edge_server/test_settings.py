@@ -22,7 +22,7 @@ def test_the_vocabularies_are_the_codecs() -> None:
 
 def test_defaults_are_safe(tmp_path: Path) -> None:
     s = EdgeSettings(keys_dir=tmp_path)
-    assert s.weights == SHIPPED_WEIGHTS and not s.allow_unsigned and s.clock_window is None
+    assert s.weights == SHIPPED_WEIGHTS and not s.allow_unsigned and s.clock_window == 30.0
     assert s.kinds == KINDS and s.host == "127.0.0.1"
     with pytest.raises(ValidationError, match="keys_dir is required"):
         EdgeSettings()
