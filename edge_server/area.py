@@ -138,8 +138,13 @@ class AreaSlots:
 
     @property
     def backlog(self) -> int:
-        """Jobs submitted and not yet done (what the pool's backlog check counts)."""
+        """Jobs submitted and not yet done."""
         return sum(len(s.pending) for s in self._slots)
+
+    def behind(self, t: float) -> int:
+        """Slots captured before ``t``'s slot whose passes are still pending."""
+        skew = self.settings.max_skew
+        return sum(1 for s in self._slots if s.pending and s.anchor < t - skew)
 
     def _slot(self, t: float) -> _Slot:
         for slot in self._slots:

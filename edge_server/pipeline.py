@@ -128,6 +128,9 @@ def _result(frame: WireFrame, result: EdgeResult, seconds: dict[str, float]) -> 
     )
 
 
+# Area fusion: refuse a frame while the passes of this many earlier slots are still pending.
+_BEHIND = 2
+
 # A late frame's boxes: sizes a road user can have (m), scores a detector gives.
 _BOX_SIZE_M = (0.1, 30.0)
 
@@ -187,18 +190,25 @@ class FramePipeline:
         self._decoder.shutdown(wait=True, cancel_futures=True)
         self.pool.shutdown()
 
-    def precheck(self) -> None:
-        """Before the body is read: 503 when the edge could not take a verified frame now (in
-        flight, queue, backlog), so that a vehicle's frame is refused before it is sent in
-        full and may be sent again. Only verified frames count here (:meth:`admit`), so
-        connections that never prove who they are cannot make the edge refuse anyone."""
+    def precheck(self, claim: Claim) -> None:
+        """Before the body is read: 503 when the edge could not take a verified frame now, so
+        that a vehicle's frame is refused before it is sent in full and may be sent again.
+        Only verified frames count here (:meth:`admit`), so connections that never prove who
+        they are cannot make the edge refuse anyone. Per receiver: places in flight, the
+        queue, and the fusions already admitted against ``max_queue_wait``. Per area a frame
+        joins its slot's pass (or waits for the one running), costing no fusion of its own:
+        it is refused when passes of :data:`_BEHIND` earlier slots are still pending, the
+        edge falling behind the captures."""
         if self.in_flight >= self.settings.max_in_flight:
             raise SaturatedError(f"{self.in_flight} requests in flight", 1.0)
         self.pool.check()
-        # Per receiver each admitted request will need a fusion; per area, each slot's pass:
-        # the pass a new upload joins (or waits for) is its own, the others are ahead of it.
-        ahead = self.in_flight if self.area is None else max(0, self.area.backlog - 1)
-        self.pool.check_backlog(ahead)
+        if self.area is None:
+            self.pool.check_backlog(self.in_flight)
+            return
+        behind = self.area.behind(claim.t)
+        if behind >= _BEHIND:
+            wait = behind * (self.pool.job_seconds or 1.0)
+            raise SaturatedError(f"passes of {behind} earlier slots still pending", wait)
 
     async def verify(self, upload: Upload) -> None:
         """The signature over the body and its encoding (403), off the event loop (SHA-256 of
@@ -219,7 +229,7 @@ class FramePipeline:
         none is free, the inference queue is full, the requests already in flight are more
         fusions than ``max_queue_wait`` seconds of work (:meth:`precheck`), or the vehicle
         has no rate token."""
-        self.precheck()
+        self.precheck(claim)
         self.rate.check(claim.vehicle_id)
         self.in_flight += 1
         try:

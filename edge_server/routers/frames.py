@@ -54,7 +54,7 @@ async def post_frame(request: Request, state: StateDep) -> FrameResult:
     compression = content_encoding(request.headers, state.settings.compressions)
     limit = state.model.max_body_bytes
     length = check_length(request.headers, limit)
-    state.pipeline.precheck()
+    state.pipeline.precheck(claim)
     body = await read_body(request, limit, state.settings.body_deadline(length))
     upload = Upload(claim, key, body, compression, started, time.perf_counter())
     await state.pipeline.verify(upload)

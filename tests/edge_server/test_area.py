@@ -123,6 +123,7 @@ async def test_uploads_that_come_while_a_pass_waits_join_it(fleet: Fleet) -> Non
     later = [asyncio.ensure_future(slots.answer(f)) for f in (car1, far)]
     await asyncio.sleep(0.05)
     assert slots.backlog == 2  # car0 and car1 share one waiting pass; car2 has its own
+    assert slots.behind(0.0) == 0 and slots.behind(1.0) == 1  # slot 0 pending, seen from 1
     release.set()
     try:
         (a, pass_a, _), (b, pass_b, _), (_, pass_far, _) = await asyncio.gather(first, *later)

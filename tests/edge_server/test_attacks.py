@@ -14,6 +14,7 @@ from typing import Any
 import httpx
 import numpy as np
 import pytest
+import zstandard
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 
 from fcooper.codec import BoxesPayload, WireFrame, encode
@@ -26,6 +27,8 @@ pytestmark = pytest.mark.slow
 
 # Short deadlines, so that the tests see them expire: a body has 1 s plus its size at 10 MB/s,
 # headers 1 s.
+# Signed frames damaged at random in the suite (benchmarks/fuzz.py runs 10,000+).
+FUZZ_FRAMES = 600
 DEADLINES = ("--body-timeout", "1", "--min-body-rate", "10000000", "--header-timeout", "1")
 
 
@@ -222,3 +225,45 @@ def test_a_frame_taken_before_a_restart_is_refused_after_it(
     with serve_edge(keys[0], *options) as (url, _):  # restarted: a listener replays the frame
         again = httpx.post(f"{url}/v1/frames", content=body, headers=headers, timeout=30)
         assert again.status_code == 409 and again.json()["error"] == "replay", again.text
+
+
+def _mutations(body: bytes, rng: np.random.Generator) -> bytes:
+    """One random damage to ``body``: bytes flipped, cut, inserted, repeated or zeroed, inside
+    the compressed stream or (re-compressed) inside the msgpack frame."""
+    raw = bytearray(zstandard.ZstdDecompressor().decompress(body))
+    target = raw if rng.random() < 0.7 else bytearray(body)
+    for _ in range(int(rng.integers(1, 4))):
+        at = int(rng.integers(0, len(target)))
+        op = rng.integers(0, 5)
+        if op == 0:
+            target[at] ^= 1 << int(rng.integers(0, 8))
+        elif op == 1:
+            del target[at:]
+        elif op == 2:
+            target[at:at] = rng.bytes(int(rng.integers(1, 16)))
+        elif op == 3:
+            target[at:at] = target[at : at + int(rng.integers(1, 64))] * 3
+        else:
+            target[at : at + int(rng.integers(1, 32))] = bytes(min(32, len(target) - at))
+    if target is raw:
+        return zstandard.ZstdCompressor().compress(bytes(raw))
+    return bytes(target)
+
+
+def test_mutated_signed_frames_get_4xx_never_5xx(client: httpx.Client, fleet: Fleet) -> None:
+    """A fuzz of signed frames (each damaged, then signed, so that it passes the signature and
+    reaches the decoder and the fusion): answers are 200 or 4xx with JSON, never 5xx, and a
+    valid frame is served after them."""
+    rng = np.random.default_rng(2026)
+    kinds = ("voxel", "voxel", "points", "boxes")
+    statuses: dict[int, int] = {}
+    for k in range(FUZZ_FRAMES):
+        seq = next(_SEQ)
+        body = _mutations(fleet.body("car1", seq, float(seq), kind=kinds[k % 4]), rng)
+        headers = fleet.headers("car1", seq, float(seq), body)
+        response = client.post("/v1/frames", content=body, headers=headers)
+        statuses[response.status_code] = statuses.get(response.status_code, 0) + 1
+        assert response.status_code < 500, response.text
+        assert "error" in response.json() or response.status_code == 200
+    assert sum(v for s, v in statuses.items() if 400 <= s < 500) > FUZZ_FRAMES // 2, statuses
+    assert _post(client, fleet, "car1").status_code == 200
