@@ -62,4 +62,5 @@ step corridor "$PY" benchmarks/corridor.py
 step load "$PY" benchmarks/load.py
 step slots "$PY" benchmarks/slots.py
 step link "$PY" benchmarks/link.py
+step fuzz "$PY" benchmarks/fuzz.py
 step sim_speed "$PY" benchmarks/sim_speed.py

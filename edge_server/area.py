@@ -141,6 +141,11 @@ class AreaSlots:
         """Jobs submitted and not yet done."""
         return sum(len(s.pending) for s in self._slots)
 
+    def expected(self, frame: WireFrame, others: list[WireFrame]) -> list[str]:
+        """The vehicles whose uploads ``frame``'s slot pass should wait for: the stored ones
+        linked to it (:func:`_linked`), whatever slot their stored frame is of."""
+        return [f.vehicle_id for f in _linked(frame, others, self.link_m) if f is not frame]
+
     def behind(self, t: float) -> int:
         """Slots captured before ``t``'s slot whose passes are still pending."""
         skew = self.settings.max_skew

@@ -312,13 +312,19 @@ class FramePipeline:
 
     async def _wait_for_slot(self, frame: WireFrame) -> None:
         """Until every neighbour expected in ``frame``'s slot has a frame of this slot or
-        later (or is gone), or ``slot_wait`` passes. Who is expected is decided once; each
-        arrival then costs a dict look-up per missing neighbour, not a selection over all."""
+        later (or is gone), or ``slot_wait`` passes. Expected: per receiver, the neighbours
+        fusion would take; per area, every stored vehicle linked to this one (the group its
+        slot's pass covers), so that the group's uploads share one pass. Who is expected is
+        decided once; each arrival then costs a dict look-up per missing neighbour, not a
+        selection over all."""
         if self.settings.slot_wait <= 0:
             return
         detector, model = self.model.loaded.detector, self.model.model_id
         others = self._others(frame.vehicle_id)
-        missing = missing_neighbours(detector, frame, others, self.fusion, model)
+        if self.area is not None:  # the slot's pass is the group's: wait for the whole group
+            missing = self.area.expected(frame, others)
+        else:
+            missing = missing_neighbours(detector, frame, others, self.fusion, model)
         horizon = frame.t - self.fusion.max_skew
 
         def arrived() -> bool:

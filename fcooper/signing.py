@@ -156,7 +156,9 @@ def generate_keys(private_path: Path, *, overwrite: bool = False) -> KeyPair:
     """A new Ed25519 key pair: ``private_path`` (mode 0600) and ``<private_path>.pub``."""
     public_path = private_path.with_name(private_path.name + ".pub")
     if not overwrite and (private_path.exists() or public_path.exists()):
-        raise SignatureError(f"{private_path}: a key is already there (overwrite it explicitly)")
+        raise SignatureError(
+            f"{private_path}: a key is already there (overwrite it explicitly: --overwrite)"
+        )
     key = Ed25519PrivateKey.generate()
     private_pem = key.private_bytes(
         serialization.Encoding.PEM,

@@ -1,5 +1,5 @@
-"""Smoke runs of the service benchmarks (load, slots, end_to_end): the real scripts against a real
-``edge-server`` they start on 127.0.0.1, tiny sizes, results in a temp dir.
+"""Smoke runs of the service benchmarks (load, slots, end_to_end, fuzz): the real scripts against
+a real ``edge-server`` they start on 127.0.0.1, tiny sizes, results in a temp dir.
 
 They check that each script runs end to end and writes well-formed results; timings are never
 asserted. A machine that cannot listen on loopback skips them (an external reason); a server
@@ -106,3 +106,10 @@ def test_end_to_end(tmp_path: Path) -> None:
     # the parts cannot exceed the whole: capture to boxes holds the uplink and the edge's RPN
     assert stages["total"]["median"] > stages["uplink_airtime"]["median"]
     assert "dsrc-6" in (tmp_path / "end_to_end.md").read_text()
+
+
+@pytest.mark.slow
+def test_fuzz(tmp_path: Path) -> None:
+    payload = _bench("fuzz", tmp_path, "--frames", "24")
+    assert sum(payload["statuses"].values()) == 24 and payload["five_xx"] == 0
+    assert payload["lockouts"] == [] and payload["rss_mb"]["after"] > 0

@@ -11,5 +11,6 @@ lab imports the core. Modules:
 - ``channels``: spatial channel ranking (``fcooper rank-channels``);
 - ``inspection``, ``bev``: what a frame directory holds and its bird's-eye view;
 - ``machine``: the machine a measurement ran on and the benchmark scripts' plumbing;
-- ``demo``, ``demo_plot``: ``fcooper demo`` (edge, link and fleet as processes) and its picture.
+- ``demo``, ``demo_plot``: ``fcooper demo`` (edge, link and fleet as processes) and its picture;
+- ``fuzz``: damaged wire frames for the edge's fuzz.
 """

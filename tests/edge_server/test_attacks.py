@@ -14,10 +14,10 @@ from typing import Any
 import httpx
 import numpy as np
 import pytest
-import zstandard
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 
 from fcooper.codec import BoxesPayload, WireFrame, encode
+from fcooper.lab.fuzz import mutate
 from fcooper.signing import HEADERS, upload_headers
 
 from ..conftest import EdgeStarter
@@ -227,29 +227,6 @@ def test_a_frame_taken_before_a_restart_is_refused_after_it(
         assert again.status_code == 409 and again.json()["error"] == "replay", again.text
 
 
-def _mutations(body: bytes, rng: np.random.Generator) -> bytes:
-    """One random damage to ``body``: bytes flipped, cut, inserted, repeated or zeroed, inside
-    the compressed stream or (re-compressed) inside the msgpack frame."""
-    raw = bytearray(zstandard.ZstdDecompressor().decompress(body))
-    target = raw if rng.random() < 0.7 else bytearray(body)
-    for _ in range(int(rng.integers(1, 4))):
-        at = int(rng.integers(0, len(target)))
-        op = rng.integers(0, 5)
-        if op == 0:
-            target[at] ^= 1 << int(rng.integers(0, 8))
-        elif op == 1:
-            del target[at:]
-        elif op == 2:
-            target[at:at] = rng.bytes(int(rng.integers(1, 16)))
-        elif op == 3:
-            target[at:at] = target[at : at + int(rng.integers(1, 64))] * 3
-        else:
-            target[at : at + int(rng.integers(1, 32))] = bytes(min(32, len(target) - at))
-    if target is raw:
-        return zstandard.ZstdCompressor().compress(bytes(raw))
-    return bytes(target)
-
-
 def test_mutated_signed_frames_get_4xx_never_5xx(client: httpx.Client, fleet: Fleet) -> None:
     """A fuzz of signed frames (each damaged, then signed, so that it passes the signature and
     reaches the decoder and the fusion): answers are 200 or 4xx with JSON, never 5xx, and a
@@ -259,7 +236,7 @@ def test_mutated_signed_frames_get_4xx_never_5xx(client: httpx.Client, fleet: Fl
     statuses: dict[int, int] = {}
     for k in range(FUZZ_FRAMES):
         seq = next(_SEQ)
-        body = _mutations(fleet.body("car1", seq, float(seq), kind=kinds[k % 4]), rng)
+        body = mutate(fleet.body("car1", seq, float(seq), kind=kinds[k % 4]), rng)
         headers = fleet.headers("car1", seq, float(seq), body)
         response = client.post("/v1/frames", content=body, headers=headers)
         statuses[response.status_code] = statuses.get(response.status_code, 0) + 1
