@@ -49,6 +49,10 @@ services:
       # Every `edge-server serve` option is an FCOOPER_EDGE_* variable (docs/edge.md).
       FCOOPER_EDGE_SLOT_WAIT: ${FCOOPER_EDGE_SLOT_WAIT:-0.5}  # 3 cars on one DSRC channel
       FCOOPER_EDGE_LOG_LEVEL: ${FCOOPER_EDGE_LOG_LEVEL:-info}
+      # who may read vehicle positions, detections and the dashboard's data without the read
+      # token: here the host (through the published port) and this compose's networks, which
+      # stand for the roadside LAN; on a real unit, the LAN only, never the radio side
+      FCOOPER_EDGE_READ_FROM: ${FCOOPER_EDGE_READ_FROM:-127.0.0.0/8,::1/128,10.0.0.0/8,172.16.0.0/12,192.168.0.0/16}
       # each vehicle's last seq and time, so that a restart takes no replayed frame
       FCOOPER_EDGE_REPLAY_FILE: /var/lib/fcooper/edge-state/replay.json
     volumes:

@@ -4,7 +4,9 @@ A simulated test scene of three VLP-16 cars (multi-lane, seed 20000, CAPTURES ca
 is replayed by ``vehicle-client`` (its own process, extraction live at each capture as a car
 does) against ``edge-server serve`` (its own process, signatures on, slot deadline SLOT_WAIT_MS)
 over each link preset of LINKS (netem's in-process transport: the three cars share one
-channel, so the client's report splits the uplink into queueing and airtime). Per stage:
+channel, so the client's report splits the uplink into queueing and airtime); a preset with
+``+foreground`` has the cars send only the cells near their own RPN's hits. The edge runs its
+default, area fusion (the three cars share one pass per capture slot). Per stage:
 median and p95 over the answered frames, as the client's report gives them: extract, encode,
 uplink, the edge's own stages, downlink, total. Budget (DESIGN.md §9): extract + uplink + edge
 + downlink p50 <= 100 ms for 3 vehicles, VFF u8, ``dsrc-6`` (the paper's 71 ms is the link
@@ -37,7 +39,9 @@ from fcooper.sim import SimConfig, simulate
 # --- configuration -------------------------------------------------------------------------
 WEIGHTS = SHIPPED_WEIGHTS
 CAPTURES = 20  # 1 Hz captures per car replayed per link
-LINKS = "dsrc-6,dsrc-27,ideal"
+# Link presets, one run each; "+foreground": the cars send only the cells near their own
+# RPN's hits (vehicle-client --foreground), for the client default's decision.
+LINKS = "dsrc-6,dsrc-6+foreground,dsrc-27,ideal"
 SLOT_WAIT_MS = 100
 MODE = "vff"
 DTYPE = "u8"
@@ -45,7 +49,7 @@ SEED = 20_000  # the test split's first multi-lane seed
 BUDGET_MS = 100.0
 # The rows shown, from the client's report (stages_ms keys) with their labels.
 ROWS = {
-    "extract": "extract (voxelize + VFE)",
+    "extract": "extract (voxelize + VFE; + own RPN with foreground)",
     "encode": "encode + sign",
     "uplink": "uplink (queue + airtime + latency)",
     "uplink_queue": "  of which waiting for the channel",
@@ -53,11 +57,13 @@ ROWS = {
     "server.decode": "edge: decode",
     "server.slot_wait": "edge: slot wait",
     "server.queue": "edge: queue for the worker",
+    "server.place": "edge: place (area pass)",
     "server.fuse": "edge: fuse",
     "server.middle": "edge: middle layers",
     "server.rpn": "edge: RPN",
     "server.nms": "edge: NMS + voting",
     "server.refine": "edge: refine",
+    "server.shift": "edge: shift (area pass)",
     "downlink": "downlink",
     "total": "total (capture to fused boxes)",
 }
@@ -65,10 +71,13 @@ OUT = Path(__file__).parent / "results" / "end_to_end"
 # -------------------------------------------------------------------------------------------
 
 
-def _replay(scene: Path, url: str, keys: Path, link: str, report: Path) -> dict[str, Any]:
-    """``vehicle-client`` over ``link``; its JSON report."""
+def _replay(scene: Path, url: str, keys: Path, variant: str, report: Path) -> dict[str, Any]:
+    """``vehicle-client`` over the link of ``variant`` (``preset[+foreground]``); its JSON
+    report."""
+    link, _, extra = variant.partition("+")
     command = [*program(*CLIENT), "--frames", str(scene), "--server", url]
     command += ["--link", link, "--keys-dir", str(keys), "--mode", MODE, "--dtype", DTYPE]
+    command += ["--foreground"] if extra == "foreground" else []
     command += ["--report", str(report), "--no-live"]
     done = subprocess.run(command, capture_output=True, text=True, check=False)
     if not report.exists():

@@ -22,6 +22,8 @@ The core's tree (:mod:`fcooper.errors`) plus what only a service can refuse::
           ├── DisconnectedError    400 disconnected  the client went away mid-body (nobody
           │                                          reads the answer; counted, not logged
           │                                          as an internal error)
+          ├── ReadAccessError      401 read_access   positions and detections need the read
+          │                                          token or a client from read_from
           ├── BodyTooLargeError    413 too_large
           ├── EncodingError        415 encoding  Content-Encoding not accepted
           ├── RateLimitedError     429 rate_limited  (Retry-After)
@@ -60,6 +62,7 @@ __all__ = [
     "EncodingError",
     "HeaderError",
     "RateLimitedError",
+    "ReadAccessError",
     "ReplayError",
     "SaturatedError",
     "StaleError",
@@ -109,6 +112,10 @@ class DisconnectedError(EdgeError):
     """The client closed the connection before its body was complete."""
 
 
+class ReadAccessError(EdgeError):
+    """The client may not read vehicle positions or detections."""
+
+
 class BodyTooLargeError(EdgeError):
     """The body is (or announces itself) larger than ``max_body_bytes``."""
 
@@ -147,6 +154,7 @@ _STATUS: tuple[tuple[type[Exception], int, str], ...] = (
     (ReplayError, 409, "replay"),
     (StaleError, 409, "stale"),
     (BodyTimeoutError, 408, "body_timeout"),
+    (ReadAccessError, 401, "read_access"),
     (DisconnectedError, 400, "disconnected"),
     (BodyTooLargeError, 413, "too_large"),
     (EncodingError, 415, "encoding"),

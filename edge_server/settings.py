@@ -15,10 +15,18 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from functools import lru_cache
+from ipaddress import IPv4Network, IPv6Network
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from pydantic import Field, PositiveFloat, PositiveInt, field_validator, model_validator
+from pydantic import (
+    Field,
+    PositiveFloat,
+    PositiveInt,
+    SecretStr,
+    field_validator,
+    model_validator,
+)
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
 __all__ = ["EdgeSettings", "get_settings"]
@@ -150,6 +158,14 @@ class EdgeSettings(BaseSettings):
         ge=0,
         description="Refuse capture times further (s) from the edge's wall clock (0: off).",
     )
+    read_token: SecretStr | None = Field(
+        default=None,
+        description="Bearer token that reads vehicle positions and detections (any client).",
+    )
+    read_from: Annotated[tuple[IPv4Network | IPv6Network, ...], NoDecode] = Field(
+        default=(IPv4Network("127.0.0.0/8"), IPv6Network("::1/128")),
+        description="Networks that read positions and detections without the token.",
+    )
     replay_file: Path | None = Field(
         default=None,
         description="Keep each vehicle's last seq and time here across restarts (JSON).",
@@ -169,7 +185,7 @@ class EdgeSettings(BaseSettings):
 
         return deadline
 
-    @field_validator("kinds", "compressions", "dtypes", mode="before")
+    @field_validator("kinds", "compressions", "dtypes", "read_from", mode="before")
     @classmethod
     def _lists(cls, value: Any) -> Any:
         return _split(value)

@@ -16,7 +16,7 @@ from fastapi import APIRouter
 from fastapi.responses import HTMLResponse, Response
 
 from edge_server.dashboard import BevVehicle, Dashboard
-from edge_server.dependencies import EdgeState, MetricsDep, StateDep
+from edge_server.dependencies import EdgeState, MetricsDep, ReaderDep, StateDep
 
 __all__ = ["router"]
 
@@ -65,6 +65,7 @@ async def dashboard_page() -> HTMLResponse:
     "/v1/dashboard",
     response_model=Dashboard,
     responses={503: {"description": "still loading, or stopping"}},
+    dependencies=[ReaderDep],  # the vehicles' poses and detections
 )
 async def dashboard_data(state: StateDep, metrics: MetricsDep) -> Response:
     """The last minutes of frames served, in windows (latency p50/p95 per stage, fused versus

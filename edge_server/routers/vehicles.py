@@ -1,4 +1,5 @@
-"""``GET /v1/vehicles`` (the store) and ``GET /v1/vehicles/{id}/detections`` (the latest)."""
+"""``GET /v1/vehicles`` (the store) and ``GET /v1/vehicles/{id}/detections`` (the latest): for
+readers only (:func:`edge_server.dependencies.check_reader`, 401 ``read_access``)."""
 
 from __future__ import annotations
 
@@ -6,12 +7,13 @@ import time
 
 from fastapi import APIRouter, HTTPException, Path
 
-from edge_server.dependencies import StateDep
+from edge_server.dependencies import ReaderDep, StateDep
 from edge_server.schemas import VehicleDetections, VehicleSummary
 
 __all__ = ["router"]
 
-router = APIRouter(prefix="/v1/vehicles", tags=["vehicles"])
+# Where the vehicles are: for the read token or the read_from networks only (docs/edge.md).
+router = APIRouter(prefix="/v1/vehicles", tags=["vehicles"], dependencies=[ReaderDep])
 
 VehicleId = Path(pattern=r"^[A-Za-z0-9_.-]{1,64}$")
 

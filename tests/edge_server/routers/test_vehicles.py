@@ -25,3 +25,20 @@ async def test_the_store_and_the_latest_detections(edge: EdgeFactory, fleet: Fle
     assert latest == posted.json() | {"revision": 0}
     assert unknown.status_code == 404 and unknown.json()["error"] == "not_found"
     assert malformed.status_code == 422 and malformed.json()["error"] == "validation"
+
+
+async def test_positions_are_for_readers_only(edge: EdgeFactory) -> None:
+    """Where the vehicles are is not for anyone in radio range: a client outside ``read_from``
+    (the test client is 127.0.0.1) needs the read token."""
+    async with edge(read_from="10.0.0.0/8", read_token="s3cret") as client:
+        paths = ("/v1/vehicles", "/v1/vehicles/car0/detections", "/v1/dashboard")
+        refused = [await client.get(p) for p in paths]
+        wrong = await client.get("/v1/vehicles", headers={"Authorization": "Bearer guess"})
+        allowed = await client.get("/v1/vehicles", headers={"Authorization": "Bearer s3cret"})
+        health, info = await client.get("/healthz"), await client.get("/v1/info")
+    assert [r.status_code for r in refused] == [401] * 3
+    assert {r.json()["error"] for r in refused} == {"read_access"}
+    assert wrong.status_code == 401 and allowed.status_code == 200
+    assert health.status_code == info.status_code == 200  # not positions: open
+    async with edge() as client:  # the default: loopback reads without a token
+        assert (await client.get("/v1/vehicles")).status_code == 200
