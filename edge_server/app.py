@@ -84,10 +84,9 @@ def create_app(settings: EdgeSettings | None = None, *, model: EdgeModel | None 
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         retain_freed_memory()  # no page faults on every fusion's dense maps (fcooper.heap)
-        if config.torch_threads:
-            import torch
+        import torch
 
-            torch.set_num_threads(config.torch_threads)
+        torch.set_num_threads(config.threads)
         loaded = model if model is not None else await asyncio.to_thread(load_model, config)
         state = _build_state(config, loaded, edge_metrics)
         if config.allow_unsigned:

@@ -141,9 +141,14 @@ class EdgeSettings(BaseSettings):
         ge=0,
         description="Refuse a frame (503) that would wait longer (s) for a fusion (0: no bound).",
     )
-    # 1: on 2 cores, one torch thread served as many VFF fusions/s as two (18.6 vs 14.8 in
-    # slot bursts of 12) at a lower latency, and left the other core to HTTP and decoding.
-    torch_threads: PositiveInt | None = Field(default=1, description="torch CPU threads.")
+    # None: by the fusion. Per receiver, 1: on 2 cores one torch thread served as many VFF
+    # fusions/s as two (18.6 vs 14.8 in slot bursts of 12) at a lower latency, and left the
+    # other core to HTTP and decoding. Per area, 2: one slot's pass is one large map, and two
+    # threads answered 10 cars of the 300 m corridor at p50 566 / p99 748 ms against 842 /
+    # 2340 ms with one (benchmarks/results/load.md).
+    torch_threads: PositiveInt | None = Field(
+        default=None, description="torch CPU threads (default: 2 for area fusion, else 1)."
+    )
     rate_limit_hz: float = Field(
         default=5.0, ge=0, description="Sustained frames/s per vehicle (0: no limit)."
     )
@@ -173,6 +178,11 @@ class EdgeSettings(BaseSettings):
     log_level: Literal["critical", "error", "warning", "info", "debug"] = Field(
         default="info", description="Log level of the edge and uvicorn."
     )
+
+    @property
+    def threads(self) -> int:
+        """The torch threads the edge runs with: ``torch_threads``, else by the fusion."""
+        return self.torch_threads or (2 if self.fusion == "area" else 1)
 
     def body_deadline(self, announced: int | None) -> Callable[[int], float]:
         """Seconds a body may take, given what arrived so far: ``body_timeout`` plus its

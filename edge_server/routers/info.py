@@ -78,6 +78,7 @@ async def info(state: StateDep) -> Info:
         ),
         inference={
             "workers": s.inference_workers,
+            "torch_threads": s.threads,
             "queue_size": s.queue_size,
             "max_queue_wait_s": s.max_queue_wait,
             "max_in_flight": s.max_in_flight,
