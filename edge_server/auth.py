@@ -150,12 +150,18 @@ class KeyRing:
         return len(self._keys)
 
     def get(self, vehicle_id: str) -> Ed25519PublicKey | None:
-        """The vehicle's key; looked up on disk on a miss, so an enrolment is seen at once."""
+        """The vehicle's key; looked up on disk on a miss, so an enrolment is seen at once. A
+        key file that does not load is logged and taken as no key (the client gets the
+        answer of a forgery, never the file's path)."""
         key = self._keys.get(vehicle_id)
         if key is None and self._dir is not None and _VEHICLE_ID.fullmatch(vehicle_id):
             path = self._dir / f"{vehicle_id}.pub"
             if path.is_file():
-                key = self._keys[vehicle_id] = load_public_key(path)
+                try:
+                    key = self._keys[vehicle_id] = load_public_key(path)
+                except SignatureError as exc:  # the operator's to mend; the client learns nothing
+                    log.error("vehicle %s: enrolled key unreadable: %s", vehicle_id, exc)
+                    return None
                 log.info("vehicle %s enrolled from %s", vehicle_id, path)
         return key
 

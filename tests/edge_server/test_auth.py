@@ -88,3 +88,9 @@ def test_the_clock_window_is_on_by_default() -> None:
     with pytest.raises(StaleError):
         auth.check(Claim("car0", 1, now - 31.0, None))  # a frame recorded long ago
     assert EdgeSettings(allow_unsigned=True).clock_window == 30.0
+
+
+def test_a_damaged_key_file_tells_the_client_nothing(tmp_path: Path) -> None:
+    ring = KeyRing(tmp_path)
+    (tmp_path / "car7.pub").write_text("-----BEGIN PUBLIC KEY-----\nnot a key\n")
+    assert ring.get("car7") is None  # logged for the operator; answered as a forgery
