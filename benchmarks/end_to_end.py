@@ -4,9 +4,10 @@ A simulated test scene of three VLP-16 cars (multi-lane, seed 20000, CAPTURES ca
 is replayed by ``vehicle-client`` (its own process, extraction live at each capture as a car
 does) against ``edge-server serve`` (its own process, signatures on, slot deadline SLOT_WAIT_MS)
 over each link preset of LINKS (netem's in-process transport: the three cars share one
-channel, so the client's report splits the uplink into queueing and airtime); a preset with
-``+foreground`` has the cars send only the cells near their own RPN's hits. The edge runs its
-default, area fusion (the three cars share one pass per capture slot). Per stage:
+channel, so the client's report splits the uplink into queueing and airtime); the cars send
+VFF u8 with the client's default foreground reducer (only the cells near their own RPN's
+hits), a preset with ``+no-foreground`` every voxel. The edge runs its default, area fusion
+(the three cars share one pass per capture slot). Per stage:
 median and p95 over the answered frames, as the client's report gives them: extract, encode,
 uplink, the edge's own stages, downlink, total. Budget (DESIGN.md §9): extract + uplink + edge
 + downlink p50 <= 100 ms for 3 vehicles, VFF u8, ``dsrc-6`` (the paper's 71 ms is the link
@@ -39,9 +40,9 @@ from fcooper.sim import SimConfig, simulate
 # --- configuration -------------------------------------------------------------------------
 WEIGHTS = SHIPPED_WEIGHTS
 CAPTURES = 20  # 1 Hz captures per car replayed per link
-# Link presets, one run each; "+foreground": the cars send only the cells near their own
-# RPN's hits (vehicle-client --foreground), for the client default's decision.
-LINKS = "dsrc-6,dsrc-6+foreground,dsrc-27,ideal"
+# Link presets, one run each; "+no-foreground": the cars send every voxel, not only the cells
+# near their own RPN's hits (the client's default), to show what the reducer buys.
+LINKS = "dsrc-6,dsrc-6+no-foreground,dsrc-27,ideal"
 SLOT_WAIT_MS = 100
 MODE = "vff"
 DTYPE = "u8"
@@ -49,7 +50,7 @@ SEED = 20_000  # the test split's first multi-lane seed
 BUDGET_MS = 100.0
 # The rows shown, from the client's report (stages_ms keys) with their labels.
 ROWS = {
-    "extract": "extract (voxelize + VFE; + own RPN with foreground)",
+    "extract": "extract (voxelize + VFE; + own RPN for the foreground)",
     "encode": "encode + sign",
     "uplink": "uplink (queue + airtime + latency)",
     "uplink_queue": "  of which waiting for the channel",
@@ -72,12 +73,12 @@ OUT = Path(__file__).parent / "results" / "end_to_end"
 
 
 def _replay(scene: Path, url: str, keys: Path, variant: str, report: Path) -> dict[str, Any]:
-    """``vehicle-client`` over the link of ``variant`` (``preset[+foreground]``); its JSON
-    report."""
+    """``vehicle-client`` over the link of ``variant`` (``preset[+foreground|+no-foreground]``);
+    its JSON report."""
     link, _, extra = variant.partition("+")
     command = [*program(*CLIENT), "--frames", str(scene), "--server", url]
     command += ["--link", link, "--keys-dir", str(keys), "--mode", MODE, "--dtype", DTYPE]
-    command += ["--foreground"] if extra == "foreground" else []
+    command += [f"--{extra}"] if extra in ("foreground", "no-foreground") else []
     command += ["--report", str(report), "--no-live"]
     done = subprocess.run(command, capture_output=True, text=True, check=False)
     if not report.exists():
@@ -126,7 +127,8 @@ def main() -> None:
         f"{host_line(machine)}; edge, "
         f"fleet and link emulation all on this machine (the fleet's extraction and the edge's "
         f"fusion share its cores). Edge `{info['model']['id']}`, slot wait "
-        f"{args.slot_wait_ms} ms; fleet: `vehicle-client`, {MODE.upper()} {DTYPE}, multi-lane "
+        f"{args.slot_wait_ms} ms; fleet: `vehicle-client`, {MODE.upper()} {DTYPE} (foreground "
+        "reducer, the default, but where the column says no-foreground), multi-lane "
         f"VLP-16 seed {SEED}, three cars, {args.captures} captures at 1 Hz, the three sharing "
         "one emulated channel. Median (p95) over the answered frames.",
         "",

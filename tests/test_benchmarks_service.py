@@ -97,10 +97,10 @@ def test_slots(tmp_path: Path) -> None:
 
 @pytest.mark.slow
 def test_end_to_end(tmp_path: Path) -> None:
-    links = ("--links", "dsrc-6+foreground")  # the client's --foreground, through the link
+    links = ("--links", "dsrc-6+no-foreground")  # a client option, through the link
     payload = _bench("end_to_end", tmp_path, "--captures", "2", *links)
     (run,) = payload["runs"]
-    assert run["link"] == "dsrc-6+foreground" and run["answered"] == run["frames"] == 6
+    assert run["link"] == "dsrc-6+no-foreground" and run["answered"] == run["frames"] == 6
     stages = run["stages_ms"]
     for key in ("extract", "uplink", "uplink_airtime", "server.rpn", "downlink", "total"):
         assert stages[key]["median"] > 0, key

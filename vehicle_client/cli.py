@@ -70,8 +70,14 @@ def replay(
         typer.Option(help="SFF channels sent: a range 55-99, top16 (ranked), or 0,3,7."),
     ] = None,
     foreground: Annotated[
-        bool, typer.Option(help="VFF/SFF: send only the cells near the car's own RPN hits.")
-    ] = False,
+        bool | None,
+        typer.Option(
+            "--foreground/--no-foreground",
+            help="VFF/SFF: send only the cells near the car's own RPN hits [default: on for "
+            "vff and sff].",
+            show_default=False,
+        ),
+    ] = None,
     compression: Annotated[str, typer.Option(help="zstd | gzip.")] = "zstd",
     dtype: Annotated[str, typer.Option(help="Feature encoding: f32 | f16 | u8.")] = "u8",
     rate: Annotated[
@@ -147,7 +153,7 @@ def _replay(
     server: str | None,
     mode: str,
     channels: str | None,
-    foreground: bool,
+    foreground: bool | None,
     compression: str,
     dtype: str,
     rate: float | None,

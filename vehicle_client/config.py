@@ -99,7 +99,10 @@ class ClientConfig:
     server:        the edge's base URL (``http://127.0.0.1:8000``).
     mode:          one of :data:`MODES`.
     channels:      SFF only: channel indices sent (None: all).
-    foreground:    VFF/SFF: only the cells near the vehicle's own RPN's hits.
+    foreground:    VFF/SFF: only the cells near the vehicle's own RPN's hits; None (the
+                   default): on for VFF and SFF. Measured (benchmarks/results/payload.md,
+                   end_to_end.md): 4-6x fewer bytes for at most 0.6 AP, and on dsrc-6 the
+                   uplink 187 -> 19 ms for 39 ms more extraction on the car.
     compression:   ``zstd`` | ``gzip``; dtype: ``f32`` | ``f16`` | ``u8`` (features).
     rate_hz:       captures per second on the wall clock (None: the directory's ``rate_hz``).
     link:          a netem preset; ``ideal`` sends unshaped. seed: the link's RNG seed.
@@ -123,7 +126,7 @@ class ClientConfig:
     server: str
     mode: str = "vff"
     channels: tuple[int, ...] | None = None
-    foreground: bool = False
+    foreground: bool | None = None
     compression: str = "zstd"
     dtype: str = "u8"
     rate_hz: float | None = None
@@ -150,6 +153,8 @@ class ClientConfig:
             raise ConfigError(f"channels: channel selection applies to sff, not {self.mode}")
         if self.foreground and self.mode not in ("vff", "sff"):
             raise ConfigError(f"foreground applies to vff or sff, not {self.mode}")
+        if self.foreground is None:
+            object.__setattr__(self, "foreground", self.mode in ("vff", "sff"))
         if self.compression not in COMPRESSIONS:
             raise ConfigError(
                 f"compression must be one of {', '.join(COMPRESSIONS)}, got {self.compression!r}"

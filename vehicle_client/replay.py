@@ -63,7 +63,7 @@ def extract_frame(
         frame.points,
         kind,
         channels=config.channels,
-        foreground=config.foreground,
+        foreground=bool(config.foreground),  # resolved by ClientConfig: never None here
     )
     return Prepared(frame, ex, time.perf_counter() - read, read - start)
 
