@@ -102,7 +102,7 @@ class ClientConfig:
     foreground:    VFF/SFF: only the cells near the vehicle's own RPN's hits; None (the
                    default): on for VFF and SFF. Measured (benchmarks/results/payload.md,
                    end_to_end.md): 4-6x fewer bytes for at most 0.6 AP, and on dsrc-6 the
-                   uplink 187 -> 19 ms for 39 ms more extraction on the car.
+                   uplink 179 -> 19 ms for 38 ms more extraction on the car.
     compression:   ``zstd`` | ``gzip``; dtype: ``f32`` | ``f16`` | ``u8`` (features).
     rate_hz:       captures per second on the wall clock (None: the directory's ``rate_hz``).
     link:          a netem preset; ``ideal`` sends unshaped. seed: the link's RNG seed.
