@@ -135,6 +135,12 @@ def maxout(parts: Sequence[tuple[torch.Tensor, torch.Tensor]], grid: VoxelGrid) 
     unique, inverse = torch.unique(keys, sorted=True, return_inverse=True)
     channels = parts[0][1].shape[1]
     fused = parts[0][1].new_zeros((len(unique), channels))
+    if torch.is_grad_enabled() and any(f.requires_grad for _, f in parts):
+        # Training: one out-of-place reduction (in place, autograd could not go back through).
+        feats = torch.cat([f for _, f in parts])
+        index = inverse[:, None].expand_as(feats)
+        fused = fused.scatter_reduce(0, index, feats, reduce="amax", include_self=True)
+        return VoxelFeatures(grid.coords(unique), unique, fused)
     start = 0
     for k, f in parts:  # one part at a time: no copy of every feature into one tensor
         index = inverse[start : start + len(k), None].expand(-1, channels)

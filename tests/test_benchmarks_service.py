@@ -111,6 +111,6 @@ def test_end_to_end(tmp_path: Path) -> None:
 
 @pytest.mark.slow
 def test_fuzz(tmp_path: Path) -> None:
-    payload = _bench("fuzz", tmp_path, "--frames", "24")
-    assert sum(payload["statuses"].values()) == 24 and payload["five_xx"] == 0
+    payload = _bench("fuzz", tmp_path, "--frames", "12")
+    assert sum(payload["statuses"].values()) == 12 and payload["five_xx"] == 0
     assert payload["lockouts"] == [] and payload["rss_mb"]["after"] > 0

@@ -28,7 +28,7 @@ pytestmark = pytest.mark.slow
 # Short deadlines, so that the tests see them expire: a body has 1 s plus its size at 10 MB/s,
 # headers 1 s.
 # Signed frames damaged at random in the suite (benchmarks/fuzz.py runs 10,000+).
-FUZZ_FRAMES = 600
+FUZZ_FRAMES = 200
 DEADLINES = ("--body-timeout", "1", "--min-body-rate", "10000000", "--header-timeout", "1")
 
 

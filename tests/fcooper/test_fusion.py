@@ -166,3 +166,17 @@ def test_raw_points_and_late_boxes() -> None:
     # A sender's box outside the receiver's range is dropped, as no other mode could report it.
     ahead = late_boxes(mine, [(theirs, _shift(25.0, 0.0, 0.0, math.pi))], area, 0.1)
     torch.testing.assert_close(ahead.boxes[:, 0], torch.tensor([9.7]))
+
+
+def test_vff_is_differentiable_and_maxout_in_place_equal() -> None:
+    """Fused training goes back through VFF's maxout (out of place when a feature needs a
+    gradient; in place, one part at a time, otherwise: the same table)."""
+    r = _table([[4, 3, 3], [1, 1, 1]], [[1.0], [5.0]])
+    s = _table([[0, 0, 0]], [[9.0]])
+    s.features.requires_grad_(True)
+    out = vff(r, [(s, _shift(3.45, 3.0, 3.0))], GRID, tol=0.1)
+    out.table.features.sum().backward()
+    assert s.features.grad is not None and s.features.grad.tolist() == [[2.0]]  # two cells
+    with torch.no_grad():
+        again = vff(r, [(s, _shift(3.45, 3.0, 3.0))], GRID, tol=0.1)
+    assert torch.equal(again.table.features, out.table.features.detach())

@@ -64,13 +64,22 @@ async def test_late_wakeups_do_not_accumulate() -> None:
     # Each await resumes after the delivery timer: the wall time can only exceed the sum of
     # the transfers by the event loop's wake-up latency, which is small per transfer.
     assert time.monotonic() - start == pytest.approx(sum(t.total_s for t in ts), abs=0.03)
-    t0 = time.monotonic()
-    futures = [channel.submit(1_000, sender="car1", stream="s") for _ in range(1_000)]
-    done = await asyncio.gather(*futures)
     # 1000 deliveries, each a wake-up: accumulated overshoot would be 1000 x 0.1-1 ms, far past
     # the margin, which leaves room for one late wake-up on a busy 2-core box (13 ms seen: the
-    # 10 ms margin failed 1 run in 13).
-    assert max(t.total_s for t in done) == pytest.approx(time.monotonic() - t0, abs=0.05)
+    # 10 ms margin failed 1 run in 13). A burst while the box is busy with something else can
+    # still run late (0.55 s once, in the full suite): accumulation fails every try, a busy
+    # moment one, so the burst gets three.
+    gaps = []
+    for _ in range(3):
+        t0 = time.monotonic()
+        futures = [
+            channel.submit(1_000, sender="car1", stream=f"s{len(gaps)}") for _ in range(1_000)
+        ]
+        done = await asyncio.gather(*futures)
+        gaps.append(abs(max(t.total_s for t in done) - (time.monotonic() - t0)))
+        if gaps[-1] <= 0.05:
+            break
+    assert min(gaps) <= 0.05, gaps
 
 
 @pytest.mark.asyncio

@@ -92,9 +92,10 @@ def _edit(data: bytes, edits: list[tuple[str, float, int]]) -> bytes:
     return bytes(out)
 
 
-# Four kinds x 600 examples: about 35 s on 2 cores.
+# Four kinds x 300 examples: about 20 s on 2 cores (benchmarks/fuzz.py runs 10,000 damaged
+# frames against a real server; tests/edge_server/test_attacks.py a few hundred).
 FUZZ = hypothesis_settings(
-    max_examples=600,
+    max_examples=300,
     deadline=None,  # timing is asserted per request (10 s), not per example
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],
 )
