@@ -79,6 +79,15 @@ def _serve_edge(keys_dir: Path, *options: str) -> Iterator[tuple[str, list[str]]
     assert process.returncode in (0, -signal.SIGTERM), "".join(log[-20:])
 
 
+def pytest_collection_finish(session: pytest.Session) -> None:
+    """Start mypy in the background as the session begins when ``test_mypy_clean`` is to run
+    (tests/test_quality.py waits for it there)."""
+    if any(item.name == "test_mypy_clean" for item in session.items):
+        from tests.test_quality import MYPY, start_mypy
+
+        session.config.stash[MYPY] = start_mypy()
+
+
 @pytest.fixture(scope="session")
 def serve_edge() -> EdgeStarter:
     """``with serve_edge(keys_dir, "--slot-wait", "0.5") as (url, log):`` a real edge server."""
