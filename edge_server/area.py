@@ -73,11 +73,10 @@ def _linked(frame: WireFrame, frames: list[WireFrame], reach: float) -> list[Wir
 
 @dataclass(eq=False)  # a job is itself, whatever it holds: kept in sets by identity
 class SlotJob:
-    """One area pass of a slot: the frames it holds (id -> seq) and its outcome. Until a
-    worker starts it (:meth:`take`), frames may join it (:meth:`join`, from the event loop);
-    the lock orders the two threads."""
+    """One area pass of a slot: the frames it holds and its outcome. Until a worker starts it
+    (:meth:`take`), frames may join it (:meth:`join`, from the event loop); the lock orders the
+    two threads."""
 
-    included: dict[str, int]
     frames: list[WireFrame]
     task: asyncio.Future[tuple[AreaResult, float]] = field(init=False)
     started: bool = False
@@ -90,8 +89,11 @@ class SlotJob:
                 return False
             self.frames = [f for f in self.frames if f.vehicle_id != frame.vehicle_id]
             self.frames.append(frame)
-            self.included[frame.vehicle_id] = frame.seq
             return True
+
+    def holds(self, frame: WireFrame) -> bool:
+        """Whether the pass took (or will take) this very frame of its vehicle."""
+        return any(f.vehicle_id == frame.vehicle_id and f.seq == frame.seq for f in self.frames)
 
     def take(self) -> list[WireFrame]:
         """The frames the pass runs on (from the worker, as it starts): none join after."""
@@ -165,7 +167,7 @@ class AreaSlots:
         """``frame``'s answer from an area pass of its slot that took it in, the pass, and the
         seconds the pass waited for a worker."""
         slot = self._slot(frame.t)
-        mine = (j for j in reversed(slot.jobs) if j.included.get(frame.vehicle_id) == frame.seq)
+        mine = (j for j in reversed(slot.jobs) if j.holds(frame))
         job = next(mine, None) or self._join(slot, frame) or self._submit(slot, frame)
         result, queued = await asyncio.shield(job.task)
         return result.answers[frame.vehicle_id], result, queued
@@ -183,7 +185,7 @@ class AreaSlots:
         skew = self.settings.max_skew
         stored = [f for f in self._frames() if abs(f.t - slot.anchor) <= skew]
         members = _linked(frame, stored, self.link_m)
-        job = SlotJob({f.vehicle_id: f.seq for f in members}, members)
+        job = SlotJob(members)
         taken: list[WireFrame] = []
 
         def work() -> AreaResult:

@@ -33,7 +33,7 @@ from collections.abc import Iterator
 import numpy as np
 
 from fcooper.sim.config import SimConfig
-from fcooper.sim.roads import LANE_W
+from fcooper.sim.roads import LANE_W, two_way_lanes
 from fcooper.sim.scenario import DEFAULT_RADIUS_M, Scenario
 from fcooper.sim.scenery import Prop, fence, ground, hedge, lifted, picket_fence, wall
 from fcooper.sim.streets import (
@@ -67,13 +67,7 @@ Interval = tuple[float, float]
 
 def corridor(config: SimConfig, rng: np.random.Generator) -> Scenario:
     """The corridor (see the module docstring)."""
-    n_lanes, median = int(rng.integers(2, 4)), float(rng.uniform(0.5, 3.0))
-    east_v, west_v = rng.uniform(8.0, 14.0, size=2)
-    lanes = [
-        Lane((0.0, sign * (median / 2 + (k + 0.5) * LANE_W)), heading, v + rng.uniform(-1, 1))
-        for sign, heading, v in ((-1.0, 0.0, east_v), (1.0, np.pi, west_v))
-        for k in range(n_lanes)
-    ]
+    n_lanes, median, lanes = two_way_lanes(rng, (8.0, 14.0))  # city speeds
     fleet = Fleet(_members(config, rng, lanes, n_lanes), config.duration_s)
     ids = id_source()
     tracks = lane_traffic(lanes, fleet, rng, CITY_MIX, ids)

@@ -56,7 +56,7 @@ from fcooper.sim.streets import (
 )
 from fcooper.sim.traffic import Lane
 
-__all__ = ["intersection", "multi_lane"]
+__all__ = ["intersection", "multi_lane", "two_way_lanes"]
 
 LANE_W = 3.5
 _ROAD_MIX = {"car": 0.75, "van": 0.12, "truck": 0.13}
@@ -67,15 +67,26 @@ def _right_of(heading: float, offset: float) -> tuple[float, float]:
     return (offset * float(np.sin(heading)), -offset * float(np.cos(heading)))
 
 
-def multi_lane(config: SimConfig, rng: np.random.Generator) -> Scenario:
-    """The multi-lane road (see the module docstring)."""
+def two_way_lanes(
+    rng: np.random.Generator, speeds: tuple[float, float]
+) -> tuple[int, float, list[Lane]]:
+    """A straight east-west road, right-hand traffic: 2-3 lanes each way either side of a
+    0.5-3 m median, each direction at a speed drawn from ``speeds`` (m/s), each lane within
+    1 m/s of it. Returns the lanes per direction, the median's width and the lanes (eastbound
+    first, from the median out)."""
     n_lanes, median = int(rng.integers(2, 4)), float(rng.uniform(0.5, 3.0))
-    east_v, west_v = rng.uniform(10.0, 20.0, size=2)
+    east_v, west_v = rng.uniform(*speeds, size=2)
     lanes = [
         Lane((0.0, sign * (median / 2 + (k + 0.5) * LANE_W)), heading, v + rng.uniform(-1, 1))
         for sign, heading, v in ((-1.0, 0.0, east_v), (1.0, np.pi, west_v))
         for k in range(n_lanes)
     ]
+    return n_lanes, median, lanes
+
+
+def multi_lane(config: SimConfig, rng: np.random.Generator) -> Scenario:
+    """The multi-lane road (see the module docstring)."""
+    n_lanes, median, lanes = two_way_lanes(rng, (10.0, 20.0))
     order = rng.permutation(n_lanes)
     offsets = np.cumsum(rng.uniform(10.0, 25.0, size=config.vehicles))
     members = tuple(

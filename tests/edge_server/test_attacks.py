@@ -116,17 +116,20 @@ def test_headers_sent_slowly_or_endlessly_are_cut_off(
         sock.sendall(b"POST /v1/frames HTTP/1.1\r\nHost: edge\r\nX-Slow: a")  # never ends
     endless = _connect(url)
     endless.sendall(b"GET /healthz HTTP/1.1\r\nHost: edge\r\nX-Big: " + b"a" * 100_000)
+    long_url = _connect(url)
+    long_url.sendall(b"GET /" + b"a" * 100_000)  # a request line that never ends
     try:
         assert _post(client, fleet).status_code == 200
-        closed, got = _closed_within(endless, 5.0)  # past header_bytes: refused at once
-        assert closed and got.startswith(b"HTTP/1.1 4")
+        for sock in (endless, long_url):
+            closed, got = _closed_within(sock, 5.0)  # past header_bytes: refused at once
+            assert closed and got.startswith(b"HTTP/1.1 4")
         start = time.perf_counter()
         closed, _ = _closed_within(slow[0], 5.0)  # the header deadline (1 s) closes them
         assert closed and time.perf_counter() - start < 5.0
         assert all(_closed_within(sock, 2.0)[0] for sock in slow[1:])
         assert client.get("/healthz").status_code == 200
     finally:
-        for sock in (*slow, endless):
+        for sock in (*slow, endless, long_url):
             sock.close()
 
 
@@ -154,6 +157,16 @@ def test_a_late_frame_of_2000_boxes_is_refused_at_once(client: httpx.Client, fle
     assert refused.status_code == 400 and refused.json()["field"] == "boxes", refused.text
     # Not taken, so its seq is not spent: the vehicle's next frame goes through.
     assert _post(client, fleet, "car1").status_code == 200
+    # A phantom: one box 3e38 m long (a poisoned late frame) is refused the same way.
+    seq = next(_SEQ)
+    phantom = boxes[:1].copy()
+    phantom[0, 3:6] = 3e38
+    frame = WireFrame("car1", seq, float(seq), (0.0,) * 6, fleet.loaded.model_id,
+                      BoxesPayload(phantom, np.ones(1, np.float32)))  # fmt: skip
+    body = encode(frame)
+    headers = fleet.headers("car1", seq, float(seq), body)
+    poisoned = client.post("/v1/frames", content=body, headers=headers)
+    assert poisoned.status_code == 400 and "sizes" in poisoned.json()["detail"], poisoned.text
 
 
 def test_a_listener_cannot_spend_a_vehicles_seq(client: httpx.Client, fleet: Fleet) -> None:
