@@ -83,7 +83,8 @@ def simulate(
         typer.Option(
             help="multi-lane | intersection | parking-lot (paper §4.2) | corridor (300+ m of "
             "street with kerbside parking for 10-100 connected cars: area fusion's load; "
-            "never trained on)."
+            "never trained on) | residential (a narrow street, parked rows in front of walls "
+            "and hedges; trained on)."
         ),
     ] = "multi-lane",
     vehicles: Annotated[
@@ -99,6 +100,10 @@ def simulate(
     rate_hz: Annotated[float, typer.Option(help="Capture rate on the shared clock.")] = 1.0,
     pose_noise_m: Annotated[float, typer.Option(help="GPS error std. dev. (m).")] = 0.0,
     pose_noise_deg: Annotated[float, typer.Option(help="IMU error std. dev. (deg).")] = 0.0,
+    mount_height_m: Annotated[
+        float | None,
+        typer.Option(help="LiDAR height above the ground (m); default: 1.73, KITTI's."),
+    ] = None,
     overwrite: Annotated[
         bool, typer.Option(help="Replace OUT if it holds an earlier scene.")
     ] = False,
@@ -116,6 +121,7 @@ def simulate(
         rate_hz=rate_hz,
         pose_noise_m=pose_noise_m,
         pose_noise_deg=pose_noise_deg,
+        mount_height_m=mount_height_m,
     )
     with _progress() as progress:
         task = progress.add_task(f"simulate {scenario} {lidar} seed {seed}", total=frames)
@@ -230,6 +236,13 @@ def train(
         float, typer.Option(help="Share of each --frames DIR's captures held out to validate.")
     ] = 0.1,
     vehicles: Annotated[int, typer.Option(help="Connected vehicles per scene (2-5).")] = 3,
+    scenarios: Annotated[
+        str,
+        typer.Option(
+            help="Simulated scenarios to train on, comma-separated: the paper's multi-lane, "
+            "intersection, parking-lot and the residential street (parked rows)."
+        ),
+    ] = "multi-lane,intersection,parking-lot",
     steps: Annotated[int, typer.Option(help="Optimiser steps.")] = 6000,
     batch_size: Annotated[int, typer.Option(help="Receiver samples per step.")] = 4,
     lr: Annotated[float, typer.Option(help="Peak learning rate (one-cycle schedule).")] = 2e-3,
@@ -268,6 +281,13 @@ def train(
             "noise, affine, zeros): against the simulator's reflectance shortcut."
         ),
     ] = 0.0,
+    height_aug: Annotated[
+        float,
+        typer.Option(
+            help="Largest shift of the receiver's LiDAR height in training (m, uniform either "
+            "way): for rigs mounted higher or lower than the simulator's 1.73 m."
+        ),
+    ] = 0.0,
     hard_negatives: Annotated[
         int,
         typer.Option(
@@ -297,6 +317,7 @@ def train(
         frames_dirs=tuple(Path(v) for v in frames or () if not v.strip().isdigit()),
         val_share=val_share,
         vehicles=vehicles,
+        scenarios=tuple(v.strip() for v in scenarios.split(",") if v.strip()),
         steps=steps,
         batch_size=batch_size,
         lr=lr,
@@ -311,6 +332,7 @@ def train(
         pose_noise_m=pose_noise_m,
         pose_noise_deg=pose_noise_deg,
         intensity_aug=intensity_aug,
+        height_aug=height_aug,
         hard_negatives=hard_negatives,
         data_root=data_root,
     )

@@ -45,6 +45,7 @@ from fcooper.codec import (
     WireFrame,
 )
 from fcooper.errors import ConfigError, InputError, ModelMismatchError
+from fcooper.footprint import DEFAULT_FOOTPRINT, Footprint, drop_own
 from fcooper.fusion import late_boxes, raw_points, sff, vff
 from fcooper.geometry import pose_to_matrix, relative_transform, transform_boxes
 from fcooper.model import Detections, Detector, VoxelFeatures
@@ -86,6 +87,9 @@ class FusionSettings:
     pose_gate:  (metres, degrees) or None: a neighbour is not fused when its reported pose
                 sigma or the receiver's exceeds either.
     max_neighbours: fuse at most this many (the nearest, reported poses); None: all.
+    own_footprint: the receiver's own body around its sensor; detections on it are the
+                receiver itself and are dropped (:mod:`fcooper.footprint`); None keeps them
+                (a roadside unit, which carries no car).
     """
 
     tol: float = 0.1
@@ -93,6 +97,7 @@ class FusionSettings:
     max_skew: float = 0.05
     pose_gate: tuple[float, float] | None = None
     max_neighbours: int | None = None
+    own_footprint: Footprint | None = DEFAULT_FOOTPRINT
 
     def __post_init__(self) -> None:
         values = (self.tol, self.comm_range, self.max_skew, *(self.pose_gate or ()))
@@ -288,7 +293,9 @@ def fuse_and_detect(
     links = [relative_transform(T_world_r, pose_to_matrix(np.asarray(f.pose))) for f in peers]
     senders = [(f.payload, T) for f, T in zip(peers, links, strict=True)]
     clock = Stopwatch()
-    detections = _detect(detector, receiver.payload, senders, settings, clock)
+    detections = drop_own(
+        _detect(detector, receiver.payload, senders, settings, clock), settings.own_footprint
+    )
     world = transform_boxes(detections.boxes.detach().cpu().double().numpy(), T_world_r)
     return EdgeResult(
         detections,

@@ -22,6 +22,7 @@ __all__ = [
     "bev_corners",
     "bev_iou",
     "bev_iou_paired",
+    "bev_overlap",
     "box_corners",
     "invert",
     "iou_3d",
@@ -266,6 +267,16 @@ def bev_iou(boxes_a: ArrayLike, boxes_b: ArrayLike) -> Array:
     inter = _pairwise_bev_intersection(a, b)
     union = (a[:, 3] * a[:, 4])[:, None] + (b[:, 3] * b[:, 4])[None, :] - inter
     return np.where(union > 0, inter / np.maximum(union, _EPS), 0.0)
+
+
+def bev_overlap(boxes_a: ArrayLike, boxes_b: ArrayLike) -> Array:
+    """Share ``(N, M)`` of each of ``boxes_a (N, 7)``'s BEV area that ``boxes_b (M, 7)``
+    covers, in [0, 1] (0 for a box of no area); same frame, z and h ignored."""
+    a = np.asarray(boxes_a, dtype=np.float64).reshape(-1, 7)
+    b = np.asarray(boxes_b, dtype=np.float64).reshape(-1, 7)
+    area = (a[:, 3] * a[:, 4])[:, None]
+    inter = _pairwise_bev_intersection(a, b)
+    return np.where(area > 0, inter / np.maximum(area, _EPS), 0.0)
 
 
 def bev_iou_paired(boxes_a: ArrayLike, boxes_b: ArrayLike) -> Array:

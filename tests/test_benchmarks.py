@@ -73,6 +73,7 @@ RUNS_OF = {
     "test_timing_benchmarks": ("edge_speed", "detector_speed", "sim_speed"),
     "test_link": ("link",),
     "test_domain": ("domain",),
+    "test_recall": ("recall",),
     "test_realism": ("realism",),
     "test_area": ("area",),
     "test_corridor": ("corridor",),
@@ -100,6 +101,7 @@ class Runs:
             "channels": tiny,
             "payload": (*tiny, "--real", absent),
             "domain": (*tiny, "--real", absent),
+            "recall": (*tiny, "--real", absent, "--mounts", ""),
             "realism": (*tiny, "--real", absent),
             "edge_speed": ("--repeats", "2"),
             "detector_speed": ("--presets", "lite", "--repeats", "2"),
@@ -286,6 +288,20 @@ def test_domain(runs: Runs) -> None:
         assert r["fp_per_frame"] >= 0 and 0 <= r["recall_07"] <= r["recall_05"] <= 1
     md = (results / "domain.md").read_text()
     assert "no frames at" in md and "## Targets" in md  # says the real rows are missing
+
+
+@pytest.mark.slow
+def test_recall(runs: Runs) -> None:
+    results, out = runs.bench("recall")
+    rows = {r["set"]: r for r in out["rows"]}
+    assert set(rows) == {"test split", "residential", "corridor 1.73 m"}  # no real frames here
+    for r in rows.values():
+        assert r["frames"] > 0 and r["fp_per_frame"] >= 0 and r["self_per_frame"] >= 0
+        assert 0 <= r["recall_07"] <= r["recall_05"] <= 1
+        every = next(b for b in r["breakdown"] if b["grouping"] == "all")
+        assert every["cars"] == r["cars"] and every["recall_05"] == pytest.approx(r["recall_05"])
+    md = (results / "recall.md").read_text()
+    assert "no frames at" in md and "### corridor 1.73 m" in md
 
 
 @pytest.mark.slow

@@ -42,6 +42,7 @@ from fcooper.edge import (
     fusion_input,
     pose_trusted,
 )
+from fcooper.footprint import Footprint, on_footprint
 from fcooper.geometry import invert, pose_to_matrix, transform_boxes, transform_points
 from fcooper.model import Detections, Detector
 from fcooper.model.nms import nms_vote
@@ -144,8 +145,9 @@ def fuse_area(
                 if any(frame is f for f in (*alone, *apart)):
                     continue
                 answers[frame.vehicle_id] = _answer(
-                    detector, frame, T_world_r, kind_boxes, kind_scores, kind_seen, shared, partners
-                )
+                    detector, frame, T_world_r, kind_boxes, kind_scores, kind_seen, shared,
+                    partners, settings.own_footprint,
+                )  # fmt: skip
         boxes.append(kind_boxes)
         scores.append(kind_scores)
         seen += kind_seen
@@ -301,11 +303,15 @@ def _answer(
     seen: Sequence[tuple[str, ...]],
     shared: dict[str, set[TileName]],
     partners: dict[frozenset[TileName], tuple[str, ...]],
+    footprint: Footprint | None,
 ) -> AreaAnswer:
-    """The area's boxes centred in the vehicle's detection range, in its frame; its fused
+    """The area's boxes centred in the vehicle's detection range, in its frame, but those on
+    its own ``footprint`` (the vehicle itself, :mod:`fcooper.footprint`); its fused
     neighbours: ``partners`` of its tiles (:func:`_partners`) but itself."""
     local = transform_boxes(boxes, invert(T_world_r)) if len(boxes) else np.zeros((0, 7))
     inside = detector.config.grid.in_bev_range(torch.from_numpy(local)).numpy()
+    if footprint is not None:
+        inside &= ~on_footprint(local, footprint)
     fused = tuple(v for v in partners[frozenset(shared[frame.vehicle_id])] if v != frame.vehicle_id)
     detections = Detections(
         torch.from_numpy(local[inside]).float(), torch.from_numpy(scores[inside]).float()

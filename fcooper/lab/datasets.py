@@ -3,9 +3,10 @@
 A :class:`DataSpec` names which scenes a split holds: for every (scenario, sensor) pair, its
 first ``scenes`` seeds in the split's range (:func:`fcooper.sim.split_seeds`). The range is dealt
 out round-robin over *all* known pairs (``SCENARIOS x LIDARS``), so scene ``j`` of a pair always
-has the same seed, whatever ``scenes`` is and whichever pairs a run selects. :func:`scene_set`
+has the same seed, whatever ``scenes`` is and whichever pairs a run selects; the extra training
+scenarios (the residential street) are dealt the same way from the range's end. :func:`scene_set`
 simulates missing scenes into
-``root/sim<version>/<split>/<scenario>-<lidar>-s<seed>-v<vehicles>-f<frames>[-noise...][-<rate>hz]``
+``root/sim<version>/<split>/<scenario>-<lidar>-s<seed>-v<vehicles>-f<frames>[-noise...][-<rate>hz][-mount<h>m]``
 (``version`` is :data:`fcooper.sim.SIM_VERSION`: scenes of an older simulator are never read;
 delete their ``sim<n>`` folders to reclaim the space)
 (written under a temporary name and renamed when complete, so an interrupted run never leaves
@@ -31,7 +32,15 @@ from pathlib import Path
 from fcooper.errors import ConfigError
 from fcooper.frames import FrameSource, open_frames
 from fcooper.lab.samples import GroundTruth, Sample, make_samples
-from fcooper.sim import LIDARS, SCENARIOS, SIM_VERSION, SimConfig, simulate, split_seeds
+from fcooper.sim import (
+    LIDARS,
+    SCENARIOS,
+    SIM_VERSION,
+    TRAIN_EXTRA_SCENARIOS,
+    SimConfig,
+    simulate,
+    split_seeds,
+)
 from fcooper.voxel import VoxelGrid
 
 __all__ = [
@@ -86,25 +95,39 @@ class DataSpec:
             name += f"-noise{config.pose_noise_m:g}m{config.pose_noise_deg:g}deg"
         if config.rate_hz != 1.0:
             name += f"-{config.rate_hz:g}hz"
+        if config.mount_height_m is not None:
+            name += f"-mount{config.mount_height_m:g}m"
         return self.root / f"sim{SIM_VERSION}" / split / name
 
     def configs(self, split: str) -> list[SimConfig]:
-        """The simulator configurations of ``split``, in a fixed order."""
+        """The simulator configurations of ``split``, in a fixed order.
+
+        The paper's scenarios take the split's seeds from its start, interleaved scenario by
+        sensor; the extra training scenarios (:data:`TRAIN_EXTRA_SCENARIOS`) take theirs from
+        its end, interleaved the same way, so adding one changes no earlier scene and no two
+        scenes share a seed (and so their noise draws)."""
         seeds = split_seeds(split)
         pairs = [(s, li) for s in SCENARIOS for li in LIDARS]
-        if self.scenes * len(pairs) > len(seeds):
-            most = len(seeds) // len(pairs)
+        extra = [(s, li) for s in TRAIN_EXTRA_SCENARIOS for li in LIDARS]
+        wanted = {s for s in self.scenarios if s in TRAIN_EXTRA_SCENARIOS}
+        share = len(pairs) + (len(extra) if wanted else 0)
+        if self.scenes * share > len(seeds):
+            most = len(seeds) // share
             raise ConfigError(
                 f"scenes must be at most {most} (the {split} split holds {most} scenes per "
                 f"scenario and sensor), got {self.scenes}"
             )
         out = []
         for scenario, lidar in ((s, li) for s in self.scenarios for li in self.lidars):
-            if (scenario, lidar) not in pairs:
+            if (scenario, lidar) in pairs:
+                k, n = pairs.index((scenario, lidar)), len(pairs)
+                pick = [seeds[j * n + k] for j in range(self.scenes)]
+            elif (scenario, lidar) in extra:
+                k, n = extra.index((scenario, lidar)), len(extra)
+                pick = [seeds[-1 - (j * n + k)] for j in range(self.scenes)]
+            else:
                 raise ConfigError(f"unknown scenario or sensor: {scenario!r}, {lidar!r}")
-            k = pairs.index((scenario, lidar))
-            for j in range(self.scenes):
-                seed = seeds[j * len(pairs) + k]
+            for seed in pick:
                 out.append(
                     SimConfig(
                         scenario=scenario,

@@ -18,6 +18,12 @@ another dataset would (:func:`vary_intensity`): a constant, uniform noise, an af
 with noise, or zeros. Our simulator's reflectance is a signature the detector can learn as a
 shortcut (issue #16: a constant or random intensity multiplies its false positives), which
 real LiDARs do not share.
+
+Height augmentation (``height_aug``: the largest shift, metres) moves the receiver's sensor up
+or down by ``dz ~ U(-h, h)`` per sample: its points and its targets move by ``-dz`` in z and
+the neighbours' links with them, as a LiDAR mounted ``dz`` higher (another car, another rig)
+would see the same street. The simulator mounts every sensor at 1.73 m; real rigs sit from
+about 1.5 m (a low roof) to 2 m and more.
 """
 
 from __future__ import annotations
@@ -54,21 +60,26 @@ class TrainInput:
     ignore: torch.Tensor
 
 
-def _boxes(boxes: npt.NDArray[np.float64], T: Matrix, scale: float, mirror: bool) -> torch.Tensor:
+def _boxes(
+    boxes: npt.NDArray[np.float64], T: Matrix, scale: float, mirror: bool, dz: float
+) -> torch.Tensor:
     b = boxes.copy()
     if mirror:
         b[:, 1] *= -1
         b[:, 6] *= -1
     b = transform_boxes(b, T)
     b[:, :6] *= scale
+    b[:, 2] += dz
     return torch.from_numpy(b).float()
 
 
-def _augmentation(yaw: float, scale: float, mirror: bool) -> Matrix:
-    """``(4, 4)``: mirror in y (if asked), then rotate by ``yaw`` about z, then scale xyz — the
-    point augmentation as one matrix, so a sender's cloud can take it with its ``T_r_s``."""
+def _augmentation(yaw: float, scale: float, mirror: bool, dz: float = 0.0) -> Matrix:
+    """``(4, 4)``: mirror in y (if asked), then rotate by ``yaw`` about z, then scale xyz, then
+    shift z by ``dz`` — the point augmentation as one matrix, so a sender's cloud can take it
+    with its ``T_r_s``."""
     M = np.diag([1.0, -1.0 if mirror else 1.0, 1.0, 1.0])
     S = np.diag([scale, scale, scale, 1.0])
+    S[2, 3] = dz
     return S @ pose_to_matrix([0.0, 0.0, 0.0, 0.0, 0.0, yaw]) @ M
 
 
@@ -103,11 +114,13 @@ def make_train_input(
     min_points: int,
     pose_noise: tuple[float, float] = (0.0, 0.0),
     intensity_aug: float = 0.0,
+    height_aug: float = 0.0,
 ) -> TrainInput:
     """The augmented spatial map and targets of ``sample`` under ``mode``; ``pose_noise`` is the
     largest (metres, degrees) sigma of the believed-pose perturbation (fused modes only);
     ``intensity_aug`` the probability that each vehicle's intensity is varied
-    (:func:`vary_intensity`; 0 draws nothing from ``rng``, so older runs replay exactly)."""
+    (:func:`vary_intensity`), ``height_aug`` the largest shift of the receiver's sensor height
+    (metres); either at 0 draws nothing from ``rng``, so older runs replay exactly."""
     point_level = mode in ("none", "raw")
     yaw = rng.uniform(-math.pi / 4, math.pi / 4)
     scale = float(rng.uniform(0.95, 1.05)) if point_level else 1.0
@@ -140,7 +153,8 @@ def make_train_input(
     T_world_r = pose_to_matrix(poses[0])
     links = [relative_transform(T_world_r, pose_to_matrix(p)) for p in poses[1:]]
     # The RPN's input through the edge's own fusion (fcooper.edge.fuse), with gradients on.
-    M = _augmentation(yaw, scale, mirror)
+    dz = float(rng.uniform(-height_aug, height_aug)) if height_aug > 0 else 0.0
+    M = _augmentation(yaw, scale, mirror, dz)
     moved = [M @ T for T in links]
     if point_level:
         own = transform_points(own_points, M)
@@ -162,4 +176,6 @@ def make_train_input(
             sent = [(SentMap(m), L) for m, L in zip(maps[1:], moved, strict=True)]
             spatial = fuse(detector, "spatial", maps[0], sent)[0]
     A = pose_to_matrix([0.0, 0.0, 0.0, 0.0, 0.0, yaw])
-    return TrainInput(spatial, _boxes(gt, A, scale, mirror), _boxes(ignore, A, scale, mirror))
+    return TrainInput(
+        spatial, _boxes(gt, A, scale, mirror, dz), _boxes(ignore, A, scale, mirror, dz)
+    )

@@ -116,6 +116,8 @@ class TrainConfig:
     val_share: float = 0.1
     # Probability that each vehicle cloud of a sample has its intensity varied (fused_inputs).
     intensity_aug: float = 0.0
+    # Largest shift of the receiver's sensor height in training (metres; fused_inputs).
+    height_aug: float = 0.0
     # Online hard-negative mining: each sample's this many highest-loss background anchors
     # are averaged into the loss as well (fcooper.model.loss; 0 = paper eq. 3 alone).
     hard_negatives: int = 0
@@ -129,6 +131,8 @@ class TrainConfig:
             raise ConfigError(f"scenes must be >= {least}, got {self.scenes}")
         if not 0.0 <= self.intensity_aug <= 1.0:
             raise ConfigError(f"intensity_aug must be in [0, 1], got {self.intensity_aug}")
+        if not 0.0 <= self.height_aug <= 1.0:
+            raise ConfigError(f"height_aug must be in [0, 1] m, got {self.height_aug}")
         if self.hard_negatives < 0:
             raise ConfigError(f"hard_negatives must be >= 0, got {self.hard_negatives}")
         if not 0.0 <= self.val_share < 1.0:
@@ -374,6 +378,7 @@ def _optimisation_step(run: _Run, batch: list[int], epoch: int) -> dict[str, flo
             config.min_points,
             pose_noise,
             config.intensity_aug,
+            config.height_aug,
         )
         maps.append(item.spatial)
         targets.append(_targets(detector, item.gt, item.ignore))

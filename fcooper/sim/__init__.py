@@ -31,6 +31,7 @@ from fcooper.sim.config import (
     LIDARS,
     SCENARIOS,
     SIM_VERSION,
+    TRAIN_EXTRA_SCENARIOS,
     SimConfig,
 )
 from fcooper.sim.lidar import HDL64, VLP16, LidarModel, lidar_model
@@ -52,6 +53,7 @@ __all__ = [
     "SCENARIOS",
     "SIM_VERSION",
     "SPLITS",
+    "TRAIN_EXTRA_SCENARIOS",
     "VEHICLE_CLASSES",
     "VLP16",
     "Layer",

@@ -21,15 +21,20 @@ __all__ = [
     "MIN_VEHICLES",
     "SCENARIOS",
     "SIM_VERSION",
+    "TRAIN_EXTRA_SCENARIOS",
     "SimConfig",
 ]
 
 #: The paper's three test scenarios (§4.2), in the order their layouts are documented: the
 #: scenarios of the train/val/test splits (:mod:`fcooper.lab.datasets`).
 SCENARIOS: tuple[str, ...] = ("multi-lane", "intersection", "parking-lot")
-#: Scenarios beyond the paper's, in no split: the corridor, a long street with dozens of
-#: connected cars (:mod:`fcooper.sim.corridor`), is the load scenario of area fusion.
-EXTRA_SCENARIOS: tuple[str, ...] = ("corridor",)
+#: Scenarios beyond the paper's: the corridor, a long street with dozens of connected cars
+#: (:mod:`fcooper.sim.corridor`), is the load scenario of area fusion and, in no training set, a
+#: validation family; the residential street (parked rows in front of walls and hedges) is a
+#: training scenario (:data:`TRAIN_EXTRA_SCENARIOS`).
+EXTRA_SCENARIOS: tuple[str, ...] = ("corridor", "residential")
+#: Extra scenarios :class:`~fcooper.lab.datasets.DataSpec` may train and validate on.
+TRAIN_EXTRA_SCENARIOS: tuple[str, ...] = ("residential",)
 #: Every scenario :class:`SimConfig` accepts. Appending keeps the index of each scenario (its
 #: layout stream, :mod:`fcooper.sim.scenarios`) and so every scene written before.
 ALL_SCENARIOS: tuple[str, ...] = SCENARIOS + EXTRA_SCENARIOS
@@ -77,6 +82,9 @@ class SimConfig:
     rate_hz:        capture rate in Hz (the paper shares features once a second).
     pose_noise_m:   GPS error, standard deviation per axis in metres (0 = exact poses).
     pose_noise_deg: IMU error, standard deviation per angle in degrees (0 = exact poses).
+    mount_height_m: the LiDAR's optical centre above the ground; None: the sensor model's
+                    (1.73 m, KITTI's). Other heights validate a detector on mountings it was
+                    not trained on.
     """
 
     scenario: str = "multi-lane"
@@ -87,6 +95,7 @@ class SimConfig:
     rate_hz: float = 1.0
     pose_noise_m: float = 0.0
     pose_noise_deg: float = 0.0
+    mount_height_m: float | None = None
 
     def __post_init__(self) -> None:
         if self.scenario not in ALL_SCENARIOS:
@@ -105,6 +114,8 @@ class SimConfig:
         _check_float("rate_hz", self.rate_hz, positive=True)
         _check_float("pose_noise_m", self.pose_noise_m, positive=False)
         _check_float("pose_noise_deg", self.pose_noise_deg, positive=False)
+        if self.mount_height_m is not None:
+            _check_float("mount_height_m", self.mount_height_m, positive=True)
 
     @property
     def duration_s(self) -> float:

@@ -24,6 +24,16 @@ car1 west, ...), so the cars of one lane are at least 6 m apart centre to centre
 per direction (each lane +-1 m/s); other traffic (82 % cars, 12 % vans, 6 % trucks) fills every
 lane within 90 m of the fleet, 8-35 m apart, as on the multi-lane road. Parked rows, props and
 buildings reach 140-190 m past the fleet's whole path, so every car's sensor range is filled.
+
+**residential** (issue #26: the parked rows a detector must not take for a wall, nor a wall for
+a row): the same street sides on a narrower street, one 3.0-3.5 m lane each way with no
+median, parked rows whose bumper gaps are often tight (half of them 0.2-1 m, the rest 0.3-3 m)
+along both kerbs, then the corridor's sidewalk, terraces and front gardens (hedges, walls,
+fences right behind the parked cars). Traffic 6-11 m/s (city mix); the connected cars drive in
+either direction 10-25 m apart, as on the multi-lane road. A training scenario beside the
+paper's three (:mod:`fcooper.lab.datasets`); the corridor stays out of training, so it can
+validate a detector trained with this one on streets it never saw (other lane counts, other
+seeds, other mounting heights).
 """
 
 from __future__ import annotations
@@ -55,7 +65,7 @@ from fcooper.sim.streets import (
 from fcooper.sim.traffic import Lane, Track
 from fcooper.sim.vehicles import sample_vehicle
 
-__all__ = ["MIN_LENGTH_M", "corridor"]
+__all__ = ["MIN_LENGTH_M", "corridor", "residential"]
 
 #: The fleet's section is at least this long (metres along x).
 MIN_LENGTH_M = 300.0
@@ -85,6 +95,34 @@ def corridor(config: SimConfig, rng: np.random.Generator) -> Scenario:
         kerbs.append(kerb)
     props.append(ground(gx0, gx1, -kerbs[0], kerbs[1]))
     return Scenario("corridor", config.seed, tuple(props), tuple(tracks), config.vehicle_ids)
+
+
+def residential(config: SimConfig, rng: np.random.Generator) -> Scenario:
+    """The residential street (see the module docstring)."""
+    lane_w, (east_v, west_v) = float(rng.uniform(3.0, 3.5)), rng.uniform(6.0, 11.0, size=2)
+    lanes = [Lane((0.0, -lane_w / 2), 0.0, float(east_v)),
+             Lane((0.0, lane_w / 2), np.pi, float(west_v))]  # fmt: skip
+    x = np.cumsum(rng.uniform(10.0, 25.0, size=config.vehicles))
+    members = []
+    for vid, xk in zip(config.vehicle_ids, x - x.mean(), strict=True):
+        lane = lanes[int(rng.integers(2))]
+        members.append(Member(vid, Fleet.car(rng), lane, float(xk * np.cos(lane.heading))))
+    fleet = Fleet(tuple(members), config.duration_s)
+    ids = id_source()
+    tracks = lane_traffic(lanes, fleet, rng, CITY_MIX, ids)
+    x0, x1, _, _ = fleet.extent(DEFAULT_RADIUS_M)
+    gx0, gx1 = x0 - 50.0, x1 + 50.0
+    props: list[Prop] = []
+    kerbs = []
+    for side in (-1.0, 1.0):
+        line = Line((gx0, 0.0), 0.0, gx1 - gx0, side)
+        kerb = lane_w + float(rng.uniform(2.1, 2.5))
+        driveways = _driveways(rng, line.length)
+        tracks += _parked(rng, line, kerb, (0.0, line.length), driveways, ids, tight=0.5)
+        props += _roadside(rng, line, kerb, driveways)
+        kerbs.append(kerb)
+    props.append(ground(gx0, gx1, -kerbs[0], kerbs[1]))
+    return Scenario("residential", config.seed, tuple(props), tuple(tracks), config.vehicle_ids)
 
 
 def _members(
@@ -129,9 +167,11 @@ def _parked(
     span: Interval,
     driveways: list[Interval],
     ids: Iterator[str],
+    tight: float = 0.0,
 ) -> list[Track]:
     """The parallel-parked row along the kerb ``kerb`` m from ``line``, over ``span`` (metres
-    along it): bumper gaps 0.3-3 m, none in front of a driveway; facing the side's traffic."""
+    along it): bumper gaps 0.3-3 m (a share ``tight`` of them 0.2-1 m instead), none in front
+    of a driveway; facing the side's traffic."""
     heading = 0.0 if line.side < 0 else np.pi
     classes, probs = list(PARKED_MIX), np.array(list(PARKED_MIX.values()))
     tracks: list[Track] = []
@@ -148,7 +188,8 @@ def _parked(
         x, y = line.point(s + length / 2, kerb - float(rng.uniform(0.15, 0.3)) - width / 2)
         yaw = heading + np.deg2rad(float(np.clip(rng.normal(0.0, 0.8), -2.0, 2.0)))
         tracks.append(Track(next(ids), shape, (x, y), float(yaw)))
-        s += length + float(rng.uniform(0.3, 3.0))
+        gap = (0.2, 1.0) if tight and rng.random() < tight else (0.3, 3.0)
+        s += length + float(rng.uniform(*gap))
 
 
 def _roadside(

@@ -3,9 +3,9 @@
 The layout (roads, buildings, traffic, the fleet's lanes) is drawn from one random stream
 seeded by ``(seed, scenario)``, so the same config always gives the same scene and different
 seeds give different ones. The scenario enters as its index in
-:data:`~fcooper.sim.config.ALL_SCENARIOS`: the paper's three are 0-2 and the corridor 3, so
-adding a scenario changes no earlier one's scenes. Per-frame noise uses other streams
-(:mod:`fcooper.sim.simulate`).
+:data:`~fcooper.sim.config.ALL_SCENARIOS`: the paper's three are 0-2, the corridor 3 and the
+residential street 4, so adding a scenario changes no earlier one's scenes. Per-frame noise
+uses other streams (:mod:`fcooper.sim.simulate`).
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ from collections.abc import Callable
 import numpy as np
 
 from fcooper.sim.config import ALL_SCENARIOS, SimConfig
-from fcooper.sim.corridor import corridor
+from fcooper.sim.corridor import corridor, residential
 from fcooper.sim.parking import parking_lot
 from fcooper.sim.roads import intersection, multi_lane
 from fcooper.sim.scenario import Scenario
@@ -30,6 +30,7 @@ _BUILDERS: dict[str, Callable[[SimConfig, np.random.Generator], Scenario]] = {
     "intersection": intersection,
     "parking-lot": parking_lot,
     "corridor": corridor,
+    "residential": residential,
 }
 
 

@@ -88,6 +88,7 @@ def simulate_frames(config: SimConfig, scenario: Scenario | None = None) -> Iter
     """
     scenario = scenario if scenario is not None else build_scenario(config)
     sensor = lidar_model(config.lidar)
+    height = sensor.mount_height_m if config.mount_height_m is None else config.mount_height_m
     for index in range(config.frames):
         t = index / config.rate_hz
         rays = sensor.n_rays * len(scenario.connected)
@@ -95,7 +96,7 @@ def simulate_frames(config: SimConfig, scenario: Scenario | None = None) -> Iter
         frames: dict[str, Frame] = {}
         hits: dict[str, dict[str, int]] = {}
         for v, vid in enumerate(scenario.connected):
-            true_pose = scenario.lidar_pose(vid, t, sensor.mount_height_m)
+            true_pose = scenario.lidar_pose(vid, t, height)
             rng = _stream(config, SCAN_STREAM, index, v)
             result = scan(world, sensor, true_pose, rng, exclude=vid)
             pose, noise = _noisy_pose(config, true_pose, index, v)

@@ -26,13 +26,15 @@ def _sample() -> Sample:
     return Sample(receiver, empty, empty, (sender,), "hand", "hand", "vlp16", (label,))
 
 
-def _input(mode: str, noise: tuple[float, float], intensity_aug: float = 0.0) -> TrainInput:
+def _input(
+    mode: str, noise: tuple[float, float], intensity_aug: float = 0.0, height_aug: float = 0.0
+) -> TrainInput:
     torch.manual_seed(0)
     det = Detector(get_preset("tiny")).eval()
     rng = np.random.default_rng(0)
     with torch.no_grad():
         return make_train_input(
-            det, _sample(), mode, rng, torch.Generator(), 5, noise, intensity_aug
+            det, _sample(), mode, rng, torch.Generator(), 5, noise, intensity_aug, height_aug
         )
 
 
@@ -68,3 +70,14 @@ def test_intensity_augmentation_moves_the_features_not_the_targets_and_0_is_off(
     varied = _input("none", (0.0, 0.0), 1.0)
     assert not torch.equal(varied.spatial, clean.spatial)
     torch.testing.assert_close(varied.gt, clean.gt)
+
+
+def test_height_augmentation_moves_points_and_targets_together() -> None:
+    clean = _input("none", (0.0, 0.0))
+    for mode in ("none", "vff", "raw"):
+        base, moved = _input(mode, (0.0, 0.0)), _input(mode, (0.0, 0.0), height_aug=0.3)
+        dz = float(moved.gt[0, 2] - base.gt[0, 2])
+        assert 0.0 < abs(dz) <= 0.3  # the car moved in z, nowhere else
+        torch.testing.assert_close(moved.gt[:, [0, 1, 3, 4, 5, 6]], base.gt[:, [0, 1, 3, 4, 5, 6]])
+        assert not torch.equal(moved.spatial, base.spatial)  # the points moved with it
+    torch.testing.assert_close(_input("none", (0.0, 0.0), height_aug=0.0).spatial, clean.spatial)

@@ -104,7 +104,7 @@ def test_vehicle_limits() -> None:
 def test_paper_scenarios_keep_their_layout_streams() -> None:
     """The splits are built from the paper's three scenarios, each seeded by its index."""
     assert SCENARIOS == ("multi-lane", "intersection", "parking-lot")
-    assert (*SCENARIOS, "corridor") == ALL_SCENARIOS
+    assert (*SCENARIOS, "corridor", "residential") == ALL_SCENARIOS
     # Fingerprint of multi-lane seed 0 taken before the corridor was added.
     scenario = build_scenario(SimConfig(scenario="multi-lane", seed=0, vehicles=3, frames=1))
     assert len(scenario.props) == 674
