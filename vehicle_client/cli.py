@@ -130,6 +130,13 @@ def replay(
     retries: Annotated[
         int, typer.Option(help="Retries of a frame on 429/503 or a connection reset.")
     ] = 3,
+    outage: Annotated[
+        float,
+        typer.Option(
+            help="Seconds the edge may refuse connections mid-run (a restart) before the run "
+            "stops; captures meanwhile are lost as 'unreachable'."
+        ),
+    ] = 30.0,
     weights: Annotated[
         Path | None, typer.Option(help="Detector weights [default: the shipped lite weights].")
     ] = None,
@@ -170,6 +177,7 @@ def _replay(
     pose_sigma: str | None,
     timeout: float,
     retries: int,
+    outage: float,
     weights: Path | None,
     torch_threads: int,
     live: bool,
@@ -213,6 +221,7 @@ def _replay(
         pose_sigma=parse_pose_sigma(pose_sigma),
         timeout_s=timeout,
         retries=retries,
+        outage_s=outage,
         weights=weights,
     )
     if allow_unsigned:
@@ -292,7 +301,12 @@ def _line(text: str) -> None:
 
 
 # ClientConfig fields whose flag is not the field in flag form.
-_FLAGS = {"rate_hz": "--rate", "timeout_s": "--timeout", "max_retry_after_s": "--retries"}
+_FLAGS = {
+    "rate_hz": "--rate",
+    "timeout_s": "--timeout",
+    "max_retry_after_s": "--retries",
+    "outage_s": "--outage",
+}
 
 
 def _flag_message(exc: FCooperError) -> str:

@@ -120,6 +120,8 @@ class ClientConfig:
                    directory has them (simulated scenes), else none.
     timeout_s:     give up on one answer after this; retries: attempts after the first for
                    transient failures; max_retry_after_s caps the edge's ``Retry-After``.
+    outage_s:      how long the edge may refuse connections mid-run (a restart) before the
+                   run stops; the captures meanwhile are lost as ``unreachable``.
     """
 
     frames: Path
@@ -143,6 +145,7 @@ class ClientConfig:
     timeout_s: float = 10.0
     retries: int = 3
     max_retry_after_s: float = 5.0
+    outage_s: float = 30.0
     weights: Path | None = None
     pose_sigma: tuple[float, float] | None = None
 
@@ -175,6 +178,8 @@ class ClientConfig:
             raise ConfigError(f"timeout_s must be > 0, got {self.timeout_s}")
         if self.retries < 0:
             raise ConfigError(f"retries must be >= 0, got {self.retries}")
+        if not (self.outage_s >= 0 and math.isfinite(self.outage_s)):
+            raise ConfigError(f"outage_s must be a finite number >= 0, got {self.outage_s}")
         if self.pose_sigma is not None and not all(
             math.isfinite(v) and v >= 0 for v in self.pose_sigma
         ):

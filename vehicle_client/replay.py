@@ -29,7 +29,7 @@ from fcooper.frames import Frame, FrameSource
 from fcooper.model.weights import LoadedWeights
 from fcooper.vehicle import Extraction, extract
 from vehicle_client.config import ClientConfig
-from vehicle_client.errors import Action, RefusedError
+from vehicle_client.errors import Action, RefusedError, UnreachableError
 from vehicle_client.link import Link
 from vehicle_client.upload import Pose, Sent, Uploader, seq_counter
 
@@ -74,8 +74,9 @@ class FrameRecord:
 
     status: ``pending`` (not finished), ``ok`` (answered), ``local`` (mode none: detected
     alone), ``dropped`` (the vehicle was still behind), ``timeout``, ``retry`` (transient
-    failures to the last attempt), ``skip_frame`` / ``stop_vehicle`` / ``stop_fleet`` (refused,
-    see ``message``), ``interrupted`` (Ctrl-C while it was under way).
+    failures to the last attempt), ``unreachable`` (connection refused: lost while the edge was
+    down), ``skip_frame`` / ``stop_vehicle`` / ``stop_fleet`` (refused, see ``message``),
+    ``interrupted`` (Ctrl-C while it was under way).
     Boxes ``(N, 7)`` x, y, z, l, w, h, yaw: ``*_boxes`` in the vehicle's LiDAR frame, ``*_world``
     in the world frame (reported pose).
     """
@@ -169,6 +170,7 @@ class Fleet:
         self._on_frame = on_frame or (lambda _record: None)
         self._t0 = 0.0  # capture time of capture 0 (s, the run's clock)
         self._start = 0.0  # loop time of capture 0
+        self._down_since: float | None = None  # loop time of the outage's first refusal
 
     def capture_time(self, k: int) -> float:
         """Wall-clock capture time of replayed capture ``k`` (s since the epoch, ms steps)."""
@@ -320,7 +322,8 @@ class Fleet:
         sent = await uploader.send(ex.payload, record.t, _pose(frame), sigma)
         self._keep(record, sent, sending)
         progress.state = "waiting"
-        if sent.status == "ok":
+        self._outage(sent)
+        if sent.status in ("ok", "unreachable"):
             return False
         self._say(f"{vid} frame {record.index}: {sent.message}")
         if sent.status == Action.STOP_FLEET.value:
@@ -331,6 +334,30 @@ class Fleet:
             self._say(f"{vid}: stopped (the edge will not take its frames)")
             return True
         return False
+
+    def _outage(self, sent: Sent) -> None:
+        """Ride through an edge that stops listening (a restart): its frames are lost as
+        ``unreachable`` and every capture tries again, for up to ``config.outage_s`` seconds
+        from the first refusal; then :class:`UnreachableError` stops the run. Any answer
+        ends the outage."""
+        now = asyncio.get_running_loop().time()
+        if sent.status != "unreachable":
+            if self._down_since is not None and sent.http_status is not None:
+                self._say(f"the edge answers again after {now - self._down_since:.1f} s")
+                self._down_since = None
+            return
+        if self._down_since is None:
+            self._down_since = now
+            self._say(
+                f"{sent.message}: every capture tries again, for up to "
+                f"{self.config.outage_s:g} s (--outage)"
+            )
+        elif now - self._down_since > self.config.outage_s:
+            raise UnreachableError(
+                self.config.base_url,
+                f"unreachable for {now - self._down_since:.0f} s, longer than --outage "
+                f"{self.config.outage_s:g} s",
+            )
 
     @staticmethod
     def _keep(record: FrameRecord, sent: Sent, sending: float) -> None:

@@ -3,8 +3,9 @@
 A retried frame is re-encoded and re-signed under a fresh ``seq``: the edge counts a seq once
 it has seen it (a retry with the old one could be refused as a replay), and the capture time
 stays the same (it may repeat, never go back). What is retried and what stops a run is
-:func:`vehicle_client.errors.action_for`; connection refused is :class:`UnreachableError`
-at once, never retried (nothing listens there).
+:func:`vehicle_client.errors.action_for`; connection refused ends the frame at once as
+``unreachable`` (nothing listens there: an edge restarting, or gone; the replay decides which,
+:class:`vehicle_client.replay.Fleet`).
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 
 from fcooper.codec import Payload, WireFrame, encode
 from fcooper.signing import upload_headers
-from vehicle_client.errors import Action, UnreachableError, action_for
+from vehicle_client.errors import Action, action_for
 from vehicle_client.link import link_times
 
 __all__ = ["Sent", "Uploader", "seq_counter"]
@@ -45,7 +46,8 @@ def seq_counter() -> Iterator[int]:
 class Sent:
     """What became of one frame.
 
-    status:  ``ok`` (answered), ``retry`` (transient, attempts exhausted), ``timeout``, or the
+    status:  ``ok`` (answered), ``retry`` (transient, attempts exhausted), ``timeout``,
+             ``unreachable`` (connection refused), or the
              :class:`~vehicle_client.errors.Action` value of the refusal
              (``skip_frame``, ``stop_vehicle``, ``stop_fleet``).
     answer:  the edge's JSON (``ok``) or its error JSON (refusals).
@@ -113,8 +115,8 @@ class Uploader:
         pose: Pose,
         pose_sigma: tuple[float, float] | None = None,
     ) -> Sent:
-        """Upload one frame, retrying transient failures; never raises for a refusal (the
-        :class:`Sent` says what to do), only :class:`UnreachableError` when nothing listens."""
+        """Upload one frame, retrying transient failures; never raises (the :class:`Sent` says
+        what became of it and what to do)."""
         backoff = 0.0
         sent = Sent("retry", -1, 0)
         for attempt in range(self.retries + 1):
@@ -127,7 +129,8 @@ class Uploader:
             try:
                 response = await self.client.post("/v1/frames", content=body, headers=headers)
             except httpx.ConnectError as exc:
-                raise UnreachableError(str(self.client.base_url), _reason(exc)) from None
+                sent.status, sent.message = "unreachable", f"edge unreachable ({_reason(exc)})"
+                break
             except httpx.TimeoutException as exc:
                 sent.status, sent.message = "timeout", f"no answer in time ({_reason(exc)})"
                 return sent

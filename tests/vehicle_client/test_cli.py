@@ -16,6 +16,7 @@ import pytest
 from typer.testing import CliRunner
 
 from fcooper.signing import generate_keys
+from fcooper.sim import SimConfig, simulate
 from vehicle_client.cli import app, main
 
 RunClient = Callable[..., "subprocess.CompletedProcess[str]"]
@@ -158,3 +159,92 @@ def test_bad_invocations_are_one_line(
     lines = capsys.readouterr().err.strip().splitlines()
     assert exc.value.code == code, lines
     assert len(lines) == 1 and all(w in lines[0] for w in words), lines
+
+
+@pytest.fixture(scope="module")
+def long_drive(tmp_path_factory: pytest.TempPathFactory, fleet: Any) -> Path:
+    """Two vehicles over 8 captures (long enough to restart an edge under them)."""
+    root = tmp_path_factory.mktemp("long-drive")
+    simulate(SimConfig("multi-lane", 2, 8, "vlp16", 20_000), root)
+    return root
+
+
+def _until(process: subprocess.Popen[str], text: str, seen: list[str]) -> None:
+    assert process.stderr is not None
+    for line in process.stderr:  # one line per finished frame and per notice
+        seen.append(line)
+        if text in line:
+            return
+    raise AssertionError("".join(seen))
+
+
+def test_the_fleet_rides_through_an_edge_restart(
+    fleet: Any, long_drive: Path, tmp_path: Path, serve_edge: Any, command: Any
+) -> None:
+    """An edge restarted under a running fleet (same port, its replay state kept on disk):
+    the captures while it is down are lost as ``unreachable``, the next ones are answered, the
+    report has every capture and the exit says incomplete (3), not error."""
+    out, state = tmp_path / "report.json", tmp_path / "replay.json"
+    options = ("--slot-wait", "0.2", "--replay-file", str(state))
+    seen: list[str] = []
+    with serve_edge(fleet.enrolled, *options) as (url, _):
+        args = ["--frames", str(long_drive), "--server", url, "--keys-dir", str(fleet.keys)]
+        process = subprocess.Popen(
+            command(*args, "--link", "ideal", "--rate", "1", "--report", str(out)),
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        )  # fmt: skip
+        try:
+            _until(process, "frame 0: ok", seen)
+        except BaseException:
+            process.kill()
+            raise
+    port = url.rsplit(":", 1)[1]
+    try:
+        _until(process, "edge unreachable", seen)  # the fleet notices, and goes on
+        with serve_edge(fleet.enrolled, *options, "--port", port):
+            assert process.stderr is not None
+            seen += process.stderr.readlines()
+            process.wait(60)
+    finally:
+        if process.poll() is None:
+            process.kill()
+    text = "".join(seen)
+    assert process.returncode == 3, text
+    assert "answers again after" in text and "Traceback" not in text
+    frames = _report(out)["frames"]
+    assert len(frames) == 16 and {f["status"] for f in frames} == {"ok", "unreachable"}, frames
+    lost = [f for f in frames if f["status"] == "unreachable"]
+    assert lost and all("edge unreachable" in f["message"] for f in lost)
+    last = max(f["index"] for f in lost)
+    assert all(f["status"] == "ok" for f in frames if f["index"] > last)  # answered again
+    assert any(f["index"] > last for f in frames)
+
+
+def test_an_edge_that_stays_down_stops_the_run(
+    fleet: Any, long_drive: Path, tmp_path: Path, serve_edge: Any, command: Any
+) -> None:
+    out, seen = tmp_path / "report.json", []
+    with serve_edge(fleet.enrolled, "--slot-wait", "0.2") as (url, _):
+        args = ["--frames", str(long_drive), "--server", url, "--keys-dir", str(fleet.keys)]
+        process = subprocess.Popen(
+            command(*args, "--link", "ideal", "--rate", "2", "--outage", "1", "--report",
+                    str(out)),
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        )  # fmt: skip
+        try:
+            _until(process, "frame 0: ok", seen)
+        except BaseException:
+            process.kill()
+            raise
+    try:
+        assert process.stderr is not None
+        seen += process.stderr.readlines()
+        process.wait(60)
+    finally:
+        if process.poll() is None:
+            process.kill()
+    text = "".join(seen)
+    assert process.returncode == 1, text
+    assert "longer than --outage 1 s" in text and "Traceback" not in text
+    statuses = {f["status"] for f in _report(out)["frames"]}
+    assert "unreachable" in statuses and "ok" in statuses

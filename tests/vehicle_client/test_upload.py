@@ -14,7 +14,7 @@ import pytest
 from fcooper.codec import BoxesPayload, decode
 from fcooper.frames import Frame, PoseNoise
 from fcooper.signing import HEADERS, generate_keys, load_private_key, load_public_key, verify_frame
-from vehicle_client.errors import Action, UnreachableError, action_for
+from vehicle_client.errors import Action, action_for
 from vehicle_client.replay import pose_sigma
 from vehicle_client.upload import Sent, Uploader
 
@@ -140,9 +140,13 @@ def test_retries_run_out() -> None:
     assert sent.status == "retry" and len(seen) == 3 and "503 saturated" in sent.message
 
 
-def test_connection_refused_is_unreachable_at_once() -> None:
-    with pytest.raises(UnreachableError, match="http://edge"):
-        _send(_replies(httpx.ConnectError("[Errno 111] Connection refused")))
+def test_connection_refused_ends_the_frame_as_unreachable_at_once() -> None:
+    sent, seen = _send(_replies(httpx.ConnectError("[Errno 111] Connection refused")))
+    assert sent.status == "unreachable" and len(seen) == 1 and sent.http_status is None
+    assert sent.message == "edge unreachable ([Errno 111] Connection refused)"
+    # A restart mid-exchange: the reset is retried, the next attempt finds nothing listening.
+    sent, seen = _send(_replies(httpx.ReadError("reset"), httpx.ConnectError("refused")))
+    assert sent.status == "unreachable" and len(seen) == 2
 
 
 def test_a_timeout_skips_the_frame() -> None:
