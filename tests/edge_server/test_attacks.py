@@ -5,6 +5,7 @@ model)."""
 
 from __future__ import annotations
 
+import json
 import socket
 import time
 from collections.abc import Iterator
@@ -131,6 +132,48 @@ def test_headers_sent_slowly_or_endlessly_are_cut_off(
     finally:
         for sock in (*slow, endless, long_url):
             sock.close()
+
+
+@pytest.mark.parametrize(
+    "request_bytes",
+    [
+        b"GET /healthz HTTP/1.1\r\nHost: edge\r\nX-Bad\xff: \xfe\r\n\r\n",  # non-ASCII name
+        b"POST /v1/frames HTTP/1.1\r\nHost: edge\r\nContent-Length: -3\r\n\r\n",
+        b"POST /v1/frames HTTP/1.1\r\nHost: edge\r\nTransfer-Encoding: chunked\r\n\r\nzz\r\n",
+        b"GET /healthz HTTP/1.1\r\nHost: edge\r\nX-Big: " + b"a" * 100_000,  # past header_bytes
+    ],
+    ids=["header-bytes", "content-length", "chunking", "endless-header"],
+)
+def test_requests_h11_cannot_parse_get_the_json_error(
+    edge_url: tuple[str, list[str]], client: httpx.Client, request_bytes: bytes
+) -> None:
+    sock = _connect(edge_url[0])
+    try:
+        sock.sendall(request_bytes)
+        closed, got = _closed_within(sock, 5.0)
+    finally:
+        sock.close()
+    head, _, body = got.partition(b"\r\n\r\n")
+    assert closed and head.startswith(b"HTTP/1.1 400 "), got[:300]
+    assert b"content-type: application/json" in head.lower()
+    assert json.loads(body)["error"] == "bad_request"
+    assert client.get("/healthz").status_code == 200
+
+
+def test_past_max_connections_the_answer_is_json_with_retry_after(
+    serve_edge: EdgeStarter, tiny_weights: Path, keys: tuple[Path, dict[str, Ed25519PrivateKey]]
+) -> None:
+    options = ("--weights", str(tiny_weights), "--max-connections", "3")
+    with serve_edge(keys[0], *options) as (url, _):
+        idle = [_connect(url) for _ in range(3)]
+        try:
+            with httpx.Client(base_url=url, timeout=10) as c:
+                refused = c.get("/healthz")
+        finally:
+            for sock in idle:
+                sock.close()
+        assert refused.status_code == 503 and refused.headers["retry-after"] == "1"
+        assert refused.json()["error"] == "saturated" and "--max-connections" in refused.text
 
 
 def test_a_late_frame_of_2000_boxes_is_refused_at_once(client: httpx.Client, fleet: Fleet) -> None:
