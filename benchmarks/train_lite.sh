@@ -13,7 +13,8 @@
 #      1..K neighbours, believed poses perturbed (0.2 m, 1 deg), 2400 steps, with online
 #      hard-negative mining (each sample's 128 highest-loss background anchors: the clutter
 #      it took for cars);
-# then the SFF channel ranking goes into the manifest, and the manifest records this recipe
+# then the SFF channel ranking and every feature channel's largest value (the edge's
+# plausibility bound) go into the manifest, and the manifest records this recipe
 # (`recipe`: the command; `commit`: the code's git commit at the end of the run; stage 1's
 # command, seeds and metrics nest under `init_weights`). Scenes are simulated from the fixed
 # train / val seeds on first use into $OUT/data. About 2 h on one core of the 2-core session
@@ -53,6 +54,8 @@ if grep -q '"recipe"' "$OUT/lite.json" 2>/dev/null; then  # ranked and recorded 
     echo "done already: $OUT/lite.json"
 else
     "$PY" -m fcooper rank-channels --weights "$TRAINED" --data-root "$OUT/data" --scenes 1 \
+        --frames "$FRAMES" --threads "$THREADS"
+    "$PY" -m fcooper feature-bounds --weights "$TRAINED" --data-root "$OUT/data" --scenes 1 \
         --frames "$FRAMES" --threads "$THREADS"
     RECIPE="bash benchmarks/train_lite.sh"
     [ "${RECIPE_SMOKE:-0}" = 1 ] && RECIPE="RECIPE_SMOKE=1 $RECIPE"

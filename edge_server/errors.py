@@ -5,8 +5,11 @@ The core's tree (:mod:`fcooper.errors`) plus what only a service can refuse::
     FCooperError
      ├── InputError                400 input   data at the seam is invalid
      │    ├── CodecError           400 codec   the body breaks the wire format or the limits
-     │    └── HeaderError          400 header  an X-FCooper-* header is malformed or disagrees
-     │                                         with the decoded frame
+     │    ├── HeaderError          400 header  an X-FCooper-* header is malformed or disagrees
+     │    │                                    with the decoded frame
+     │    └── ImplausibleError     400 implausible  a claim no honest vehicle could make: a
+     │                                         pose out of reach, features out of the model's
+     │                                         range, impossible boxes (plausibility.py)
      ├── ModelMismatchError        409 model   another model id, grid or channel count
      ├── SignatureError            403 forged  a signature that does not verify (a forgery,
      │    │                                    or a frame signed with another vehicle's key)
@@ -61,6 +64,7 @@ __all__ = [
     "EdgeError",
     "EncodingError",
     "HeaderError",
+    "ImplausibleError",
     "RateLimitedError",
     "ReadAccessError",
     "ReplayError",
@@ -78,6 +82,14 @@ log = logging.getLogger(__name__)
 
 class HeaderError(InputError):
     """An ``X-FCooper-*`` header is malformed, or disagrees with the decoded frame."""
+
+
+class ImplausibleError(InputError):
+    """A verified frame claims what no honest vehicle running this model could
+    (:mod:`edge_server.plausibility`); ``field`` names the claim."""
+
+    def __init__(self, detail: str, field: str) -> None:
+        super().__init__(field, detail)
 
 
 class UnsignedError(SignatureError):
@@ -146,6 +158,7 @@ class StoreFullError(_RetryError):
 # Most specific first: the first class that matches decides.
 _STATUS: tuple[tuple[type[Exception], int, str], ...] = (
     (HeaderError, 400, "header"),
+    (ImplausibleError, 400, "implausible"),
     (CodecError, 400, "codec"),
     (InputError, 400, "input"),
     (ModelMismatchError, 409, "model"),

@@ -11,8 +11,9 @@ them, is the body coming in over the network: on a radio link, most of the uplin
 2. ``decode`` in the decode pool, with the limits derived from the detector
    (:mod:`edge_server.model`); the frame must agree with its headers and be of an accepted
    kind, and :func:`fcooper.edge.check_model` refuses another model, grid or channel count
-   (409) before it is stored; a late frame holds at most the detector's ``max_detections``
-   boxes of plausible sizes and scores (400);
+   (409) before it is stored, and :mod:`edge_server.plausibility` refuses claims no honest
+   vehicle could make (400 ``implausible``: a pose out of reach, features out of the model's
+   range, impossible late boxes);
 3. the store keeps it as its vehicle's latest; earlier vehicles of the same slot that missed
    it are queued for a re-fusion;
 4. ``slot_wait``: the request waits (asyncio) for the neighbours expected in its slot
@@ -55,6 +56,7 @@ from edge_server.errors import HeaderError, SaturatedError
 from edge_server.inference import InferencePool
 from edge_server.metrics import EdgeMetrics
 from edge_server.model import EdgeModel
+from edge_server.plausibility import Plausibility
 from edge_server.ratelimit import RateLimiter
 from edge_server.schemas import FrameResult, Mode, SkippedNeighbour
 from edge_server.settings import EdgeSettings
@@ -62,7 +64,6 @@ from edge_server.slots import SlotBoard, fusable, missing_neighbours
 from edge_server.store import StoredFrame, VehicleStore
 from fcooper.area import Area, AreaAnswer, AreaResult
 from fcooper.codec import (
-    BoxesPayload,
     WireFrame,
     decode,
 )
@@ -131,24 +132,6 @@ def _result(frame: WireFrame, result: EdgeResult, seconds: dict[str, float]) -> 
 # Area fusion: refuse a frame while the passes of this many earlier slots are still pending.
 _BEHIND = 2
 
-# A late frame's boxes: sizes a road user can have (m), scores a detector gives.
-_BOX_SIZE_M = (0.1, 30.0)
-
-
-def _check_boxes(payload: BoxesPayload, most: int) -> None:
-    """A late frame holds at most the detector's ``max_detections`` boxes (what one vehicle's
-    detector can report; it bounds the late fusion's NMS, quadratic in boxes), each with a
-    size within :data:`_BOX_SIZE_M` and a score in [0, 1] (400 naming the field)."""
-    boxes, scores = payload.boxes, payload.scores
-    if len(boxes) > most:
-        raise InputError("boxes", f"{len(boxes)} boxes, at most {most} (the detector's)")
-    lo, hi = _BOX_SIZE_M
-    sizes = boxes[:, 3:6]
-    if len(boxes) and not ((sizes >= lo) & (sizes <= hi)).all():
-        raise InputError("boxes", f"box sizes must lie in {lo}..{hi} m (l, w, h)")
-    if len(scores) and not ((scores >= 0) & (scores <= 1)).all():
-        raise InputError("scores", "scores must lie in 0..1")
-
 
 class FramePipeline:
     """The steps of the module docstring over one store, pool and set of checks."""
@@ -171,6 +154,12 @@ class FramePipeline:
         self.pool = pool
         self.metrics = metrics
         self.fusion = fusion_settings(settings)
+        self.plausible = Plausibility.of_manifest(
+            model.loaded.manifest,
+            model.loaded.detector.config.max_detections,
+            settings.area_origin,
+            settings.coverage,
+        )
         self.board = SlotBoard()
         self._decoder = ThreadPoolExecutor(settings.decode_workers, "fcooper-decode")
         self.in_flight = 0
@@ -304,8 +293,8 @@ class FramePipeline:
                 "kind", f"{frame.kind} frames are not accepted here ({list(self.settings.kinds)})"
             )
         check_model(self.model.loaded.detector, frame, self.model.model_id)
-        if isinstance(frame.payload, BoxesPayload):
-            _check_boxes(frame.payload, self.model.loaded.detector.config.max_detections)
+        previous = self.store.get(frame.vehicle_id)
+        self.plausible.check(frame, None if previous is None else previous.frame)
 
     def _others(self, vehicle_id: str) -> list[WireFrame]:
         return [e.frame for e in self.store.all() if e.vehicle_id != vehicle_id]

@@ -100,6 +100,11 @@ class EdgeSettings(BaseSettings):
     area_yaw: float = Field(
         default=0.0, description="The area frame's x axis in the world (deg): the main road."
     )
+    coverage: PositiveFloat | None = Field(
+        default=None,
+        description="Refuse frames posed farther than this (m) from --area-origin as "
+        "implausible (default: anywhere).",
+    )
     ttl: PositiveFloat = Field(default=3.0, description="Forget a vehicle silent this long (s).")
     max_vehicles: PositiveInt = Field(default=256, description="Vehicles stored at once.")
     max_store_bytes: PositiveInt = Field(default=256 * _MiB, description="Decoded bytes stored.")

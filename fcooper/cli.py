@@ -493,6 +493,58 @@ def rank_channels_command(
     )
 
 
+@app.command("feature-bounds")
+def feature_bounds_command(
+    weights: Annotated[
+        Path | None,
+        typer.Option(
+            help=f"Weights file; its manifest gets the bounds; default: {WEIGHTS_DEFAULT}.",
+            show_default=False,
+        ),
+    ] = None,
+    scenes: Annotated[int, typer.Option(help="Validation scenes per scenario and sensor.")] = 1,
+    frames: Annotated[int, typer.Option(help="Captures per scene.")] = 4,
+    data_root: Annotated[
+        Path | None,
+        typer.Option(
+            help=f"Where simulated scenes are cached; default: {DATA_ROOT_DEFAULT}.",
+            show_default=False,
+        ),
+    ] = None,
+    threads: ThreadsOption = None,
+) -> None:
+    """Record every feature channel's largest value on the val split in the manifest (the
+    edge refuses frames far outside them: docs/edge.md, plausibility)."""
+    from fcooper.lab.channels import feature_bounds
+    from fcooper.lab.datasets import DataSpec, scene_set
+    from fcooper.lab.inspection import DEFAULT_MIN_POINTS
+    from fcooper.lab.samples import GroundTruth
+    from fcooper.model.weights import load_detector, update_manifest
+
+    _set_threads(threads)
+    weights = _weights(weights)
+    loaded = load_detector(weights)
+    samples = scene_set(
+        "val",
+        DataSpec(_data_root(data_root), scenes, frames),
+        loaded.detector.config.grid,
+        DEFAULT_MIN_POINTS,
+        GroundTruth.OWN,
+    )
+    with _progress() as progress:
+        task = progress.add_task("feature bounds", total=len(samples))
+        bounds = feature_bounds(
+            loaded.detector, samples, lambda d, t: progress.update(task, completed=d, total=t)
+        )
+    rounded = {k: [float(f"{v:.4g}") for v in values] for k, values in bounds.items()}
+    record = {**rounded, "samples": len(samples), "command": _command_line()}
+    update_manifest(weights, {"feature_bounds": record})
+    console.print(
+        f"largest voxel feature {max(rounded['voxel']):g}, spatial {max(rounded['spatial']):g} "
+        f"over {len(samples)} samples (written to the manifest of {weights})"
+    )
+
+
 @app.command()
 def demo(
     out: Annotated[

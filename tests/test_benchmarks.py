@@ -348,6 +348,7 @@ def test_train_recipe_smoke(runs: Runs) -> None:
     assert manifest["recipe"] == "RECIPE_SMOKE=1 bash benchmarks/train_lite.sh"
     assert manifest["commit"] != "unknown"  # the code that trained (git describe)
     assert len(manifest["channel_ranking"]) == 64
+    assert len(manifest["feature_bounds"]["voxel"]) == 32 and manifest["feature_bounds"]["samples"]
     assert "--fusion" in manifest["command"] and manifest["train"]["hard_negatives"] == 128
     stage1 = manifest["init_weights"]  # stage 1's record nests inside the fused stage's
     assert "lite1" in stage1["file"] and "--init-weights" not in stage1["command"]  # scratch

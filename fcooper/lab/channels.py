@@ -5,6 +5,12 @@ channel of the spatial map is zeroed (the value "not sent" takes in SFF for a re
 has no features there). The ranking is stored in the weights' manifest under
 ``channel_ranking`` (most important first), so that a vehicle can send the top-k
 (:func:`fcooper.reducers.top_k`).
+
+:func:`feature_bounds` records the other thing an edge must know about the channels: the largest
+value each one takes on held-out scenes (VFF's voxel features and SFF's spatial map; both are
+post-ReLU, so at least 0). The manifest keeps them under ``feature_bounds``, and the edge
+refuses a frame whose features lie far outside (docs/edge.md, plausibility): a voxel table of
+65504s under a neighbour's pose would otherwise erase the neighbour's detections.
 """
 
 from __future__ import annotations
@@ -18,7 +24,7 @@ from fcooper.lab.samples import Sample
 from fcooper.model import Detector, assign_targets, detection_loss
 from fcooper.vehicle import extract
 
-__all__ = ["rank_channels"]
+__all__ = ["feature_bounds", "rank_channels"]
 
 
 @torch.no_grad()
@@ -60,3 +66,25 @@ def rank_channels(
             progress(c + 1, cfg.spatial_channels)
     order = sorted(range(cfg.spatial_channels), key=lambda c: (-increase[c], c))
     return order, [increase[c] for c in order]
+
+
+@torch.no_grad()
+def feature_bounds(
+    detector: Detector,
+    samples: Sequence[Sample],
+    progress: Callable[[int, int], None] | None = None,
+) -> dict[str, list[float]]:
+    """The largest value of every channel over ``samples``: ``voxel`` (C,) of the VFE's output,
+    ``spatial`` (S,) of the spatial map, as a vehicle extracts them."""
+    detector.eval()
+    voxel = torch.zeros(detector.config.vfe[-1])
+    spatial = torch.zeros(detector.config.spatial_channels)
+    for k, s in enumerate(samples):
+        table = detector.voxel_features(detector.voxelize(torch.from_numpy(s.points)))
+        if len(table.features):
+            voxel = torch.maximum(voxel, table.features.amax(dim=0).cpu())
+        spatial_map = detector.spatial_features([table])[0]
+        spatial = torch.maximum(spatial, spatial_map.amax(dim=(1, 2)).cpu())
+        if progress is not None:
+            progress(k + 1, len(samples))
+    return {"voxel": voxel.tolist(), "spatial": spatial.tolist()}

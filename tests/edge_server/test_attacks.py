@@ -6,10 +6,12 @@ model)."""
 from __future__ import annotations
 
 import json
+import shutil
 import socket
 import time
 from collections.abc import Iterator
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any
 
 import httpx
@@ -17,11 +19,13 @@ import numpy as np
 import pytest
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 
-from fcooper.codec import BoxesPayload, WireFrame, encode
+from fcooper.codec import BoxesPayload, VoxelPayload, WireFrame, encode
+from fcooper.lab.channels import feature_bounds
 from fcooper.lab.fuzz import mutate
+from fcooper.model.weights import load_detector, manifest_path, update_manifest
 from fcooper.signing import HEADERS, upload_headers
 
-from ..conftest import EdgeStarter
+from ..conftest import EdgeStarter, tiny_cloud
 from .conftest import Fleet
 
 pytestmark = pytest.mark.slow
@@ -174,6 +178,51 @@ def test_past_max_connections_the_answer_is_json_with_retry_after(
                 sock.close()
         assert refused.status_code == 503 and refused.headers["retry-after"] == "1"
         assert refused.json()["error"] == "saturated" and "--max-connections" in refused.text
+
+
+@pytest.fixture(scope="module")
+def bounded_weights(tiny_weights: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The tiny weights with the feature bounds of their own clouds in the manifest (as
+    ``fcooper feature-bounds`` records them for shipped weights)."""
+    path = tmp_path_factory.mktemp("bounded") / "tiny.pt"
+    shutil.copyfile(tiny_weights, path)
+    shutil.copyfile(manifest_path(tiny_weights), manifest_path(path))
+    loaded = load_detector(path)
+    clouds = [SimpleNamespace(points=tiny_cloud(seed)) for seed in range(4)]
+    update_manifest(path, {"feature_bounds": feature_bounds(loaded.detector, clouds)})
+    return path
+
+
+def test_an_enrolled_car_cannot_poison_or_teleport(
+    serve_edge: EdgeStarter, bounded_weights: Path, keys: tuple[Path, dict[str, Any]], fleet: Fleet
+) -> None:
+    """Signed lies (paper §6): a voxel table of 65504s under a neighbour's pose, a jump of
+    5 km in a second. Each is refused 400 ``implausible`` before it is stored, so the honest
+    car's answer is what it was without them."""
+    options = ("--weights", str(bounded_weights), "--fusion", "receiver", "--slot-wait", "0")
+    with serve_edge(keys[0], *options) as (url, _), httpx.Client(base_url=url, timeout=30) as c:
+        honest = c.post("/v1/frames", **fleet.upload("car1", 1, 1.0, x=5.0))
+        assert honest.status_code == 200, honest.text
+        first = c.post("/v1/frames", **fleet.upload("car0", 1, 1.0))
+        assert first.json()["fused"] == ["car1"]
+        real = fleet.frame("car1", 2, 1.0, x=5.0).payload
+        assert isinstance(real, VoxelPayload)
+        poison = VoxelPayload(real.coords, np.full_like(real.features, 65504.0), real.grid)
+        frame = WireFrame("car1", 2, 1.0, (5.0, 0, 1.7, 0, 0, 0), fleet.loaded.model_id, poison)
+        body = encode(frame)
+        refused = c.post("/v1/frames", content=body, headers=fleet.headers("car1", 2, 1.0, body))
+        assert refused.status_code == 400 and refused.json()["error"] == "implausible"
+        assert refused.json()["field"] == "feats", refused.text
+        jump = WireFrame("car1", 3, 2.0, (5005.0, 0, 1.7, 0, 0, 0), fleet.loaded.model_id, real)
+        body = encode(jump)
+        refused = c.post("/v1/frames", content=body, headers=fleet.headers("car1", 3, 2.0, body))
+        assert refused.status_code == 400 and refused.json()["field"] == "pose", refused.text
+        assert "at most 80 m" in refused.json()["detail"]
+        again = c.post("/v1/frames", **fleet.upload("car0", 2, 1.0))
+        assert again.json()["boxes"] == first.json()["boxes"]  # nothing of the lies was fused
+        metrics = c.get("/metrics").text
+        for field in ("feats", "pose"):
+            assert f'fcooper_rejections_total{{field="{field}",reason="implausible"}} 1.0' in metrics
 
 
 def test_a_late_frame_of_2000_boxes_is_refused_at_once(client: httpx.Client, fleet: Fleet) -> None:
