@@ -36,12 +36,7 @@ log = logging.getLogger(__name__)
 
 
 def _build_state(settings: EdgeSettings, model: EdgeModel, metrics: EdgeMetrics) -> EdgeState:
-    store = MemoryStore(
-        settings.ttl,
-        settings.max_vehicles,
-        settings.max_store_bytes,
-        on_evict=metrics.forget_vehicle,
-    )
+    store = MemoryStore(settings.ttl, settings.max_vehicles, settings.max_store_bytes)
     # Signed, only enrolled vehicles ever reach the replay table; unsigned, any id can: then
     # remember a generous multiple of the vehicles stored at once.
     replay_entries = 16 * settings.max_vehicles if settings.allow_unsigned else None
@@ -79,7 +74,7 @@ async def _sweep(state: EdgeState) -> None:
 def create_app(settings: EdgeSettings | None = None, *, model: EdgeModel | None = None) -> FastAPI:
     """The edge's app for ``settings`` (default: :func:`get_settings`, the environment)."""
     config = settings or get_settings()
-    edge_metrics = EdgeMetrics()
+    edge_metrics = EdgeMetrics(config.metrics_ttl, 4 * config.max_vehicles)
 
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
@@ -89,6 +84,7 @@ def create_app(settings: EdgeSettings | None = None, *, model: EdgeModel | None 
         torch.set_num_threads(config.threads)
         loaded = model if model is not None else await asyncio.to_thread(load_model, config)
         state = _build_state(config, loaded, edge_metrics)
+        edge_metrics.build.info({"version": __version__, "model": loaded.model_id})
         if config.allow_unsigned:
             log.warning(UNSIGNED_WARNING)
         app.state.edge = state

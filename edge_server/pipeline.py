@@ -401,11 +401,9 @@ class FramePipeline:
     # -- metrics ---------------------------------------------------------------------------
 
     def _count_frame(self, frame: WireFrame, upload: Upload) -> None:
-        m, kind, vid = self.metrics, frame.kind, frame.vehicle_id
-        m.wire_bytes.labels(kind, vid).inc(len(upload.body))
+        m, kind = self.metrics, frame.kind
         inflated = inflated_size(upload.body, upload.compression)
-        if inflated is not None:
-            m.decompressed_bytes.labels(kind, vid).inc(inflated)
+        m.count_frame(kind, frame.vehicle_id, len(upload.body), inflated)
         m.frame_bytes.labels(kind).observe(len(upload.body))
         m.elements.labels(kind).observe(frame.payload.elements)
 

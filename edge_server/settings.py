@@ -107,6 +107,10 @@ class EdgeSettings(BaseSettings):
     )
     ttl: PositiveFloat = Field(default=3.0, description="Forget a vehicle silent this long (s).")
     max_vehicles: PositiveInt = Field(default=256, description="Vehicles stored at once.")
+    metrics_ttl: PositiveFloat = Field(
+        default=300.0,
+        description="Keep a vehicle's metric series this long after its last frame (s).",
+    )
     max_store_bytes: PositiveInt = Field(default=256 * _MiB, description="Decoded bytes stored.")
     max_body_bytes: PositiveInt | None = Field(
         default=None, description="Body cap (default: the largest f32 frame, compressed)."

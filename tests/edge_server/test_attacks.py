@@ -222,7 +222,9 @@ def test_an_enrolled_car_cannot_poison_or_teleport(
         assert again.json()["boxes"] == first.json()["boxes"]  # nothing of the lies was fused
         metrics = c.get("/metrics").text
         for field in ("feats", "pose"):
-            assert f'fcooper_rejections_total{{field="{field}",reason="implausible"}} 1.0' in metrics
+            assert (
+                f'fcooper_rejections_total{{field="{field}",reason="implausible"}} 1.0' in metrics
+            )
 
 
 def test_a_late_frame_of_2000_boxes_is_refused_at_once(client: httpx.Client, fleet: Fleet) -> None:
