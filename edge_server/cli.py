@@ -24,6 +24,7 @@ import typer
 from pydantic import ValidationError
 
 from edge_server.settings import EdgeSettings
+from fcooper.cli import version_option
 from fcooper.errors import FCooperError
 
 __all__ = ["app", "main"]
@@ -36,6 +37,11 @@ app = typer.Typer(
     add_completion=False,
     pretty_exceptions_enable=False,
 )
+
+
+@app.callback()
+def _root(version: Annotated[bool, version_option("edge-server")] = False) -> None:
+    """The edge's command line (the commands below)."""
 
 
 def _flag(name: str) -> str:

@@ -8,8 +8,8 @@ The runtime core, what a vehicle and the edge execute (none of it imports the la
   foreground selection; ``codec``: wire format v1;
 - the seam: ``vehicle`` (points -> payload) and ``edge`` (payloads -> boxes, who was fused
   and why), ``area`` (one capture slot's payloads -> the area's boxes and every vehicle's
-  answer, one detector pass per tile), and ``cooperative`` (both, over the codec, for frames
-  on disk);
+  answer, one detector pass per tile), ``footprint`` (no detection of a vehicle's own car in
+  its answer), and ``cooperative`` (both, over the codec, for frames on disk);
 - ``signing``: per-vehicle Ed25519 frame signatures; ``errors``: the error tree every boundary
   maps once; ``heap``: the allocator setting a process running the detector starts with.
 

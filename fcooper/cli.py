@@ -27,7 +27,7 @@ from rich.text import Text
 from fcooper.errors import ConfigError, FCooperError
 from fcooper.heap import retain_freed_memory
 
-__all__ = ["app", "main", "option_message"]
+__all__ = ["app", "main", "option_message", "version_option"]
 
 app = typer.Typer(
     name="fcooper",
@@ -41,6 +41,26 @@ app = typer.Typer(
 )
 console = Console(soft_wrap=True)
 err_console = Console(stderr=True, soft_wrap=True)
+
+
+def version_option(program: str) -> Any:
+    """A ``--version`` option for a command line: prints ``<program> <version>`` and exits."""
+    from fcooper import __version__
+
+    def show(value: bool) -> None:
+        if value:
+            print(f"{program} {__version__}")
+            raise typer.Exit()
+
+    return typer.Option(
+        "--version", callback=show, is_eager=True, help="Print the version and exit."
+    )
+
+
+@app.callback()
+def _root(version: Annotated[bool, version_option("fcooper")] = False) -> None:
+    """F-Cooper's command line (the commands below)."""
+
 
 ThreadsOption = Annotated[
     int | None,

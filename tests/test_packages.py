@@ -90,3 +90,18 @@ def test_the_runtime_core_never_imports_the_lab() -> None:
             if bad:
                 offenders.append(f"{path.relative_to(ROOT.parent)}: {bad}")
     assert not offenders, offenders
+
+
+@pytest.mark.parametrize(
+    ("module", "program"),
+    [
+        ("fcooper.cli", "fcooper"),
+        ("edge_server.cli", "edge-server"),
+        ("vehicle_client.cli", "vehicle-client"),
+    ],
+)
+def test_every_command_line_tells_its_version(module: str, program: str) -> None:
+    from typer.testing import CliRunner
+
+    result = CliRunner().invoke(importlib.import_module(module).app, ["--version"])
+    assert result.exit_code == 0 and result.output == f"{program} {fcooper.__version__}\n"

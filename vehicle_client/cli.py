@@ -22,6 +22,7 @@ from rich.console import Console
 from rich.live import Live
 from rich.text import Text
 
+from fcooper.cli import version_option
 from fcooper.errors import FCooperError
 from fcooper.heap import retain_freed_memory
 
@@ -142,11 +143,12 @@ def replay(
     ] = None,
     torch_threads: Annotated[int, typer.Option(help="torch CPU threads for extraction.")] = 1,
     live: Annotated[bool, typer.Option(help="Show the live fleet table.")] = True,
+    version: Annotated[bool, version_option("vehicle-client")] = False,
 ) -> None:
     """Replay --frames against --server (or run a subcommand)."""
     if ctx.invoked_subcommand is not None:
         return
-    options = {k: v for k, v in locals().items() if k != "ctx"}  # the parameters, nothing else
+    options = {k: v for k, v in locals().items() if k not in ("ctx", "version")}  # the replay's
     try:
         _replay(**options)
     except KeyboardInterrupt:  # before the replay (it handles Ctrl-C itself): no report yet

@@ -8,7 +8,9 @@ lab imports the core. Modules:
   splits cached on disk;
 - ``fused_inputs``, ``train``: fused training (every mode, one set of weights);
 - ``metrics``, ``evaluate``, ``report``: the evaluation protocol and ``fcooper evaluate``;
-- ``channels``: spatial channel ranking (``fcooper rank-channels``);
+  ``recall``: which cars are missed, by parked or moving, bumper gap, range and height;
+- ``channels``: spatial channel ranking (``fcooper rank-channels``) and the feature bounds an
+  edge checks frames against (``fcooper feature-bounds``);
 - ``inspection``, ``bev``: what a frame directory holds and its bird's-eye view;
 - ``machine``: the machine a measurement ran on and the benchmark scripts' plumbing;
 - ``demo``, ``demo_plot``: ``fcooper demo`` (edge, link and fleet as processes) and its picture;
