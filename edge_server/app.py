@@ -15,6 +15,7 @@ import logging
 from collections.abc import AsyncIterator
 
 from fastapi import FastAPI
+from fastapi_offline import FastAPIOffline
 
 from edge_server import __version__
 from edge_server.auth import UNSIGNED_WARNING, Authenticator, KeyRing, ReplayGuard
@@ -100,7 +101,9 @@ def create_app(settings: EdgeSettings | None = None, *, model: EdgeModel | None 
             await asyncio.to_thread(state.pipeline.close)
             await asyncio.to_thread(state.auth.replay.save)
 
-    app = FastAPI(
+    # /docs and /redoc from the package's own copies, not a CDN: a roadside unit may have no
+    # internet.
+    app = FastAPIOffline(
         title="F-Cooper edge",
         version=__version__,
         description="Feature-level cooperative perception: vehicles upload signed LiDAR "

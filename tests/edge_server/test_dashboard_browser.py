@@ -213,3 +213,30 @@ def test_the_dashboard_shows_the_fleet_in_a_real_browser(
     assert all(size > 1000 for *_, size in payload), payload  # bytes per frame
     assert series >= len(stages) and boxes > 0 and poses == 3
     assert status == "live" and not errors, errors
+
+
+def test_the_api_docs_render_with_no_internet(server: str) -> None:
+    """``/docs`` in the browser with every request off the edge's host refused: Swagger UI
+    comes from the edge itself and shows the API."""
+    elsewhere: list[str] = []
+    with sync_api.sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, headless=True)
+        try:
+            page = browser.new_page()
+
+            def route(r: Any) -> None:
+                if r.request.url.startswith(server):
+                    r.continue_()
+                else:
+                    elsewhere.append(r.request.url)
+                    r.abort()
+
+            page.route("**/*", route)
+            page.goto(f"{server}/docs")
+            page.wait_for_selector(".swagger-ui .info .title", timeout=30_000)
+            title = page.inner_text(".swagger-ui .info .title")
+            operations = page.locator(".opblock-summary-path").all_inner_texts()
+        finally:
+            browser.close()
+    assert "F-Cooper edge" in title and not elsewhere, elsewhere
+    assert "/v1/frames" in operations and "/v1/info" in operations
