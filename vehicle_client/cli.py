@@ -14,6 +14,8 @@ from __future__ import annotations
 
 import re
 import sys
+from collections import Counter
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -266,8 +268,32 @@ def _replay(
     code = EXIT_CODES[result.outcome]
     if result.outcome == "interrupted":
         err_console.print("interrupted")
+    if result.outcome == "incomplete":
+        _say(_incomplete_line(result.records, session.rate_hz))
     if code:
         raise typer.Exit(code)
+
+
+_WHY = {
+    "dropped": "the vehicle was still busy with its previous capture when the next came due: "
+    "extraction and upload take longer than 1 / {rate:g} Hz; replay slower (--rate 1, the "
+    "paper's rate) or extract first (--precompute)",
+    "timeout": "no answer within --timeout",
+    "retry": "the edge was saturated (503/429) through every retry",
+    "unreachable": "the edge refused connections (restarting?)",
+    "skip_frame": "the edge refused them (see the lines above)",
+}
+
+
+def _incomplete_line(records: Sequence[Any], rate_hz: float) -> str:
+    """Why a run that finished left captures unanswered: one line, the counts by reason."""
+    counts = Counter(r.status for r in records if r.status not in ("ok", "local"))
+    done = len(records) - sum(counts.values())
+    parts = [
+        f"{n} {status}: " + _WHY.get(status, status).format(rate=rate_hz)
+        for status, n in counts.most_common()
+    ]
+    return f"incomplete: {done} of {len(records)} captures answered; " + "; ".join(parts)
 
 
 def _log_frame(line: str | None, live: bool) -> None:

@@ -211,6 +211,7 @@ def test_the_fleet_rides_through_an_edge_restart(
     text = "".join(seen)
     assert process.returncode == 3, text
     assert "answers again after" in text and "Traceback" not in text
+    assert "incomplete: " in text and " unreachable: the edge refused connections" in text
     frames = _report(out)["frames"]
     assert len(frames) == 16 and {f["status"] for f in frames} == {"ok", "unreachable"}, frames
     lost = [f for f in frames if f["status"] == "unreachable"]
@@ -248,3 +249,14 @@ def test_an_edge_that_stays_down_stops_the_run(
     assert "longer than --outage 1 s" in text and "Traceback" not in text
     statuses = {f["status"] for f in _report(out)["frames"]}
     assert "unreachable" in statuses and "ok" in statuses
+
+
+def test_an_incomplete_run_says_why_in_one_line() -> None:
+    from types import SimpleNamespace
+
+    from vehicle_client.cli import _incomplete_line
+
+    records = [SimpleNamespace(status=s) for s in ("ok", "dropped", "dropped", "timeout", "ok")]
+    line = _incomplete_line(records, 10.0)
+    assert line.startswith("incomplete: 2 of 5 captures answered; 2 dropped: ")
+    assert "1 / 10 Hz" in line and "--rate 1" in line and "1 timeout: no answer" in line
