@@ -55,7 +55,7 @@ from edge_server.errors import (
     UnsignedError,
 )
 from fcooper.errors import SignatureError
-from fcooper.signing import HEADERS, MAX_SEQ, load_public_key, verify_frame
+from fcooper.signing import HEADERS, MAX_SEQ, load_public_key, verify_frame, verify_read
 
 __all__ = [
     "UNSIGNED_WARNING",
@@ -285,6 +285,24 @@ class Authenticator:
         except SignatureError as exc:
             log.info("vehicle %s: %s", claim.vehicle_id, exc)
             raise SignatureError(_refused(claim)) from None
+
+    def check_read(self, vehicle_id: str, headers: Mapping[str, str], path: str) -> None:
+        """A vehicle's signed read of ``path`` (:func:`fcooper.signing.read_headers`): the
+        signature of ``vehicle_id``'s key, at a time inside the clock window; else 403 (one
+        answer for a forgery, an unknown id and another vehicle's) or 409 ``stale``."""
+        claimed = headers.get(HEADERS.vehicle, "")
+        claim = Claim(vehicle_id, 0, math.nan, headers.get(HEADERS.signature))
+        key = self.keys.get(vehicle_id) if claimed == vehicle_id else None
+        try:
+            t = float(headers.get(HEADERS.time, "nan"))
+            if key is None or not math.isfinite(t):
+                raise SignatureError("no key for the claimed reader, or no time")
+            verify_read(key, headers.get(HEADERS.signature, ""), vehicle_id, t, path)
+        except (SignatureError, ValueError) as exc:
+            log.info("read of %s by %r: %s", path, claimed, exc)
+            raise SignatureError(_refused(claim)) from None
+        if self._window is not None and abs(t - self._wall_clock()) > self._window:
+            raise StaleError(f"read signed {t - self._wall_clock():+.1f} s from the edge's clock")
 
     def check(self, claim: Claim) -> None:
         """After the signature: the clock window and the replay check (nothing recorded)."""

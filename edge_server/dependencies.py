@@ -5,7 +5,8 @@ after the model has loaded; until then (and after shutdown) :func:`get_state` an
 no handler ever sees a half-built edge. :func:`check_reader` guards what tells where the
 vehicles are (their poses, detections, the dashboard's data): a client from ``read_from``
 (loopback by default), or one presenting ``read_token`` as a bearer token; a V2X radio is
-broadcast, so the token is for the roadside network, never for the vehicles' link.
+broadcast, so the token is for the roadside network, never for the vehicles' link; a vehicle
+reads its own detections with its signature instead (:func:`check_reader_or_vehicle`).
 """
 
 from __future__ import annotations
@@ -24,13 +25,16 @@ from edge_server.model import EdgeModel
 from edge_server.pipeline import FramePipeline
 from edge_server.settings import EdgeSettings
 from edge_server.store import VehicleStore
+from fcooper.signing import HEADERS
 
 __all__ = [
     "EdgeState",
     "MetricsDep",
     "ReaderDep",
+    "ReaderOrVehicleDep",
     "StateDep",
     "check_reader",
+    "check_reader_or_vehicle",
     "get_metrics",
     "get_state",
 ]
@@ -89,3 +93,17 @@ def check_reader(request: Request, state: StateDep) -> None:
 
 
 ReaderDep = Depends(check_reader)
+
+
+def check_reader_or_vehicle(request: Request, state: StateDep, vehicle_id: str) -> None:
+    """:func:`check_reader`, or the vehicle ``vehicle_id`` itself reading with its signature
+    (:func:`fcooper.signing.read_headers`; 403 for a signature that is not its)."""
+    try:
+        check_reader(request, state)
+    except ReadAccessError:
+        if not request.headers.get(HEADERS.signature):
+            raise
+        state.auth.check_read(vehicle_id, request.headers, request.url.path)
+
+
+ReaderOrVehicleDep = Depends(check_reader_or_vehicle)

@@ -35,6 +35,7 @@ carry the neighbour, with ``revision`` counting up.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
 import time
 from collections.abc import AsyncIterator, Callable
@@ -163,6 +164,7 @@ class FramePipeline:
         self.board = SlotBoard()
         self._decoder = ThreadPoolExecutor(settings.decode_workers, "fcooper-decode")
         self.in_flight = 0
+        self._updates: dict[str, asyncio.Event] = {}  # readers waiting for new detections
         self.area: AreaSlots | None = None
         if settings.fusion == "area":
             self.area = AreaSlots(
@@ -262,7 +264,7 @@ class FramePipeline:
         answer = _result(frame, result, seconds)
         self._count_result(result, seconds)
         self.metrics.recent.record(answer, len(upload.body), frame.kind)
-        if self.area is None and self.store.set_detections(frame.vehicle_id, answer):
+        if self.area is None and self._set_detections(frame.vehicle_id, answer):
             self._refresh(frame.vehicle_id)  # a neighbour came while this one was queued
         return answer
 
@@ -340,7 +342,21 @@ class FramePipeline:
         for frame in frames:
             mine = result.answers[frame.vehicle_id]
             answer = _result(frame, mine, mine.times or result.times)
-            self.store.set_detections(frame.vehicle_id, answer)
+            self._set_detections(frame.vehicle_id, answer)
+
+    def _set_detections(self, vehicle_id: str, answer: FrameResult) -> bool:
+        """The store's latest detections of the vehicle, and its waiting readers woken."""
+        updated = self.store.set_detections(vehicle_id, answer)
+        if updated and (waiting := self._updates.pop(vehicle_id, None)) is not None:
+            waiting.set()
+        return updated
+
+    async def updated(self, vehicle_id: str, timeout: float) -> None:
+        """Return when the vehicle's detections change, or after ``timeout`` seconds (a long
+        poll: ``GET /v1/vehicles/{id}/detections?wait=``). Event loop only."""
+        event = self._updates.setdefault(vehicle_id, asyncio.Event())
+        with contextlib.suppress(TimeoutError):
+            await asyncio.wait_for(event.wait(), timeout)
 
     # -- re-fusion -------------------------------------------------------------------------
 
@@ -393,7 +409,7 @@ class FramePipeline:
             return
         (frame, result), queued = outcome
         answer = _result(frame, result, {"queue": queued, **result.times})
-        updated = self.store.set_detections(vehicle_id, answer)
+        updated = self._set_detections(vehicle_id, answer)
         self.metrics.refusions.labels("updated" if updated else "superseded").inc()
         if updated:
             self._refresh(vehicle_id)

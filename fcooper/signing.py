@@ -15,6 +15,11 @@ The signed message is fixed-layout, so no two parsers can read it differently::
 
 ``seq`` is in the wire's range, 0..2**63-1; ``t`` finite.
 
+A vehicle may also read its own detections (``GET /v1/vehicles/{id}/detections``, e.g. to wait
+for a revision) signing the request it makes at time ``t`` (:func:`read_headers`)::
+
+    b"fcooper-read-v1\0GET " | path (ASCII) | b"\0" | u8 len(vehicle_id) | vehicle_id | >f8 t
+
 Keys are PEM files: a vehicle's private key (PKCS#8, unencrypted, mode 0600) and its public
 key (SubjectPublicKeyInfo), which the operator enrols at the edge.
 """
@@ -43,13 +48,17 @@ __all__ = [
     "generate_keys",
     "load_private_key",
     "load_public_key",
+    "read_headers",
+    "read_message",
     "sign_frame",
     "signed_message",
     "upload_headers",
     "verify_frame",
+    "verify_read",
 ]
 
 _DOMAIN = b"fcooper-frame-v2\0POST /v1/frames\0"
+_READ_DOMAIN = b"fcooper-read-v1\0GET "
 MAX_SEQ = (1 << 63) - 1  # the wire's seq range (fcooper.codec)
 SIGNATURE_BYTES = 64
 
@@ -132,6 +141,32 @@ def verify_frame(
 ) -> None:
     """Raise :class:`SignatureError` unless ``signature`` (base64) is ``key``'s over the frame
     sent with Content-Encoding ``compression``."""
+    _verify(key, signature, signed_message(vehicle_id, seq, t, body, compression))
+
+
+def read_message(vehicle_id: str, t: float, path: str) -> bytes:
+    """The exact bytes a vehicle signs to read ``path`` at time ``t`` (module docstring)."""
+    ident = vehicle_id.encode("ascii")
+    if not 1 <= len(ident) <= 255 or not math.isfinite(t) or not path.isascii():
+        raise SignatureError("a read needs a vehicle id of 1-255 bytes, a finite t, an ASCII path")
+    return _READ_DOMAIN + path.encode() + b"\0" + bytes([len(ident)]) + ident + struct.pack(">d", t)
+
+
+def read_headers(key: Ed25519PrivateKey, vehicle_id: str, t: float, path: str) -> dict[str, str]:
+    """The headers of a vehicle's signed ``GET path`` at time ``t``: :data:`HEADERS` vehicle,
+    time and signature."""
+    signature = base64.b64encode(key.sign(read_message(vehicle_id, t, path))).decode("ascii")
+    return {HEADERS.vehicle: vehicle_id, HEADERS.time: repr(t), HEADERS.signature: signature}
+
+
+def verify_read(
+    key: Ed25519PublicKey, signature: str, vehicle_id: str, t: float, path: str
+) -> None:
+    """Raise :class:`SignatureError` unless ``signature`` is ``key``'s over the read."""
+    _verify(key, signature, read_message(vehicle_id, t, path))
+
+
+def _verify(key: Ed25519PublicKey, signature: str, message: bytes) -> None:
     try:
         raw = base64.b64decode(signature.encode("ascii"), validate=True)
     except (ValueError, UnicodeEncodeError) as exc:
@@ -139,7 +174,7 @@ def verify_frame(
     if len(raw) != SIGNATURE_BYTES:
         raise SignatureError(f"signature of {len(raw)} bytes, expected {SIGNATURE_BYTES}")
     try:
-        key.verify(raw, signed_message(vehicle_id, seq, t, body, compression))
+        key.verify(raw, message)
     except InvalidSignature:
         raise SignatureError("signature does not verify with this vehicle's key") from None
 
