@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Regenerate every table and plot in benchmarks/results/ from the shipped weights.
 #
-#   bash benchmarks/reproduce.sh     # in the project's venv; about 1.5 h on 2 CPU cores from a
+#   bash benchmarks/reproduce.sh     # in the project's venv; about 1.75 h on 2 CPU cores from a
 #                                    # clean clone (test scenes simulated included)
 #
 # The accuracy and payload benchmarks run as two streams side by side, one torch thread each
@@ -45,6 +45,7 @@ bytes() {
     step channels "$PY" benchmarks/channels.py
     step payload "$PY" benchmarks/payload.py
     step realism "$PY" benchmarks/realism.py
+    step recall "$PY" benchmarks/recall.py
 }
 accuracy &
 a=$!
@@ -63,4 +64,5 @@ step load "$PY" benchmarks/load.py
 step slots "$PY" benchmarks/slots.py
 step link "$PY" benchmarks/link.py
 step fuzz "$PY" benchmarks/fuzz.py
+step soak "$PY" benchmarks/soak.py
 step sim_speed "$PY" benchmarks/sim_speed.py
