@@ -134,7 +134,7 @@ class Vehicle:
 
     vehicle_id: str
     key: Ed25519PrivateKey
-    captures: tuple[Capture, ...]  # one per scene frame, cycled over the slots
+    captures: tuple[Capture, ...]  # one per scene frame, replayed back and forth (cycle())
     offset: tuple[float, float]  # added to the scene pose (m, world frame)
 
 
@@ -238,6 +238,16 @@ def area_pass(loaded: LoadedWeights, vehicles: Sequence[Vehicle]) -> dict[str, A
     return {"tiles": len(result.tiles), "ms": 1e3 * (time.perf_counter() - start)}
 
 
+def cycle(k: int, n: int) -> int:
+    """Capture ``k`` of a replay over ``n`` scene frames, back and forth (0 1 2 1 0 1 ...): a
+    vehicle never jumps from its last pose back to its first, which the edge would refuse as
+    a pose out of reach (edge_server.plausibility)."""
+    if n == 1:
+        return 0
+    k %= 2 * (n - 1)
+    return k if k < n else 2 * (n - 1) - k
+
+
 def schedule(
     vehicles: Sequence[Vehicle], slots: int, model_id: str, rng: random.Random, spread_s: float
 ) -> tuple[float, list[Upload]]:
@@ -251,7 +261,7 @@ def schedule(
     uploads = []
     for k in range(slots):
         for v in vehicles:
-            capture = v.captures[k % len(v.captures)]
+            capture = v.captures[cycle(k, len(v.captures))]
             delay = rng.uniform(0.0, spread_s)
             uploads.append(signed_upload(v, k, t0 + k, delay, model_id, capture))
     return t0, uploads
