@@ -64,11 +64,13 @@ def _build_state(settings: EdgeSettings, model: EdgeModel, metrics: EdgeMetrics)
 
 
 async def _sweep(state: EdgeState) -> None:
-    """Evict silent vehicles even when no request comes to do it; keep the replay file."""
+    """Evict silent vehicles (from the store, and later their metric series) even when no
+    request comes to do it; keep the replay file."""
     period = min(1.0, state.settings.ttl / 2)
     while True:
         await asyncio.sleep(period)
         state.store.evict_expired()
+        state.metrics.sweep()
         await asyncio.to_thread(state.auth.replay.save)
 
 

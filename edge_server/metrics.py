@@ -160,6 +160,11 @@ class EdgeMetrics:
         if now - self._swept >= _SWEEP_S or len(self._heard) > self.max_series:
             self._sweep(now)
 
+    def sweep(self) -> None:
+        """Drop the series of vehicles silent past ``series_ttl`` (the app calls it every
+        second, so that they go even when no frame comes)."""
+        self._sweep(time.monotonic())
+
     def _sweep(self, now: float) -> None:
         self._swept = now
         while self._heard:

@@ -103,7 +103,8 @@ async def test_silent_vehicles_leave_the_api_and_the_metrics(
 ) -> None:
     # A TTL well above one request's time on a loaded 2-core box, so the listing right after
     # the upload is never raced by the sweeper; then wait for the sweeper, without a request.
-    async with edge(ttl=1.5) as client:
+    # The vehicle's metric series outlive the store (--metrics-ttl) and then go too.
+    async with edge(ttl=1.5, metrics_ttl=3.0) as client:
         await client.post("/v1/frames", **fleet.upload("car0", 0, 0.0))
         listed = (await client.get("/v1/vehicles")).json()
         before = (await client.get("/metrics")).text
@@ -114,7 +115,13 @@ async def test_silent_vehicles_leave_the_api_and_the_metrics(
                 break
         gone = await client.get("/v1/vehicles")
         detections = await client.get("/v1/vehicles/car0/detections")
+        for _ in range(100):
+            await asyncio.sleep(0.1)
+            later = (await client.get("/metrics")).text
+            if 'vehicle="car0"' not in later:
+                break
     assert [v["vehicle_id"] for v in listed] == ["car0"]
     assert "fcooper_active_vehicles 1.0" in before and 'vehicle="car0"' in before
-    assert "fcooper_active_vehicles 0.0" in after and 'vehicle="car0"' not in after
+    assert "fcooper_active_vehicles 0.0" in after and 'vehicle="car0"' in after  # kept a while
+    assert 'vehicle="car0"' not in later
     assert gone.json() == [] and detections.status_code == 404
