@@ -73,7 +73,7 @@ class Plausibility:
         origin: tuple[float, float] = (0.0, 0.0),
         coverage_m: float | None = None,
     ) -> None:
-        self.limits = {
+        self.limits: dict[str, npt.NDArray[np.float32]] = {
             kind: FEATURE_MARGIN * np.asarray(bounds[kind], dtype=np.float32)
             for kind in ("voxel", "spatial")
             if bounds is not None and kind in bounds

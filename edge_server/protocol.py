@@ -106,5 +106,5 @@ def guarded_h11(header_timeout: float) -> type[H11Protocol]:
     and JSON answers of its own (for ``uvicorn.run(http=...)``). Installs :func:`_saturated` as
     h11's over-the-limit answer: uvicorn looks it up in its module at each refusal, and this
     process serves only the edge."""
-    h11_impl.service_unavailable = _saturated  # type: ignore[assignment]
+    h11_impl.service_unavailable = _saturated
     return type("GuardedH11", (_GuardedH11,), {"header_timeout": header_timeout})

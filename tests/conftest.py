@@ -8,9 +8,11 @@ from __future__ import annotations
 
 import os
 import re
+import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import threading
 from collections.abc import Callable, Iterator
 from contextlib import AbstractContextManager, contextmanager
@@ -80,12 +82,30 @@ def _serve_edge(keys_dir: Path, *options: str) -> Iterator[tuple[str, list[str]]
 
 
 def pytest_collection_finish(session: pytest.Session) -> None:
-    """Start mypy in the background as the session begins when ``test_mypy_clean`` is to run
-    (tests/test_quality.py waits for it there)."""
+    """Start in the background as the session begins what slow tests will wait for: mypy when
+    ``test_mypy_clean`` is to run (tests/test_quality.py waits for it there), and the benchmark
+    smoke runs of the selected tests of tests/test_benchmarks.py, at the lowest CPU priority
+    (they take what the other tests leave idle)."""
     if any(item.name == "test_mypy_clean" for item in session.items):
         from tests.test_quality import MYPY, start_mypy
 
         session.config.stash[MYPY] = start_mypy()
+    from tests.test_benchmarks import RUNS, Runs, wanted_runs
+
+    wanted = wanted_runs(session.items)
+    if wanted:
+        root = Path(tempfile.mkdtemp(prefix="fcooper-bench-smokes-"))
+        session.config.stash[RUNS] = Runs(root, wanted)
+
+
+def pytest_sessionfinish(session: pytest.Session) -> None:
+    """Wait for (or cancel) the early benchmark runs and remove what they wrote."""
+    from tests.test_benchmarks import RUNS
+
+    runs = session.config.stash.get(RUNS, None)
+    if runs is not None:
+        runs.close()
+        shutil.rmtree(runs.root, ignore_errors=True)
 
 
 @pytest.fixture(scope="session")

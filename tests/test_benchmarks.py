@@ -4,8 +4,11 @@ The full-size runs (``bash benchmarks/reproduce.sh``) write benchmarks/results/ 
 to tens of minutes; these check that each script still runs end to end on the shipped weights and
 writes well-formed results. They say nothing about speed (timings are never asserted).
 
-Each run is a process on one thread, so the ``runs`` fixture starts them all at once, two at a
-time (the suite's box has two cores), and each test checks what its run wrote.
+Each run is a process on one thread, two at a time (the suite's box has two cores), and each
+test checks what its run wrote. tests/conftest.py starts them as the session begins, at the
+lowest CPU priority (nice 19): they use what the rest of the suite leaves idle, and never
+slow a test that keeps time; the ``runs`` fixture hands them over (or starts them, when this
+module runs without the conftest's start).
 """
 
 from __future__ import annotations
@@ -27,6 +30,11 @@ ROOT = Path(__file__).resolve().parents[1]
 TINY = ("--scenes", "1", "--frames", "1")
 
 
+def _lowest_priority() -> None:
+    """In a smoke run's process before exec: nice 19, below every test of the suite."""
+    os.nice(19)
+
+
 def _script(name: str, *args: str, cwd: Path = ROOT) -> subprocess.CompletedProcess[str]:
     env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(ROOT)}
     return subprocess.run(
@@ -36,7 +44,8 @@ def _script(name: str, *args: str, cwd: Path = ROOT) -> subprocess.CompletedProc
         check=False,
         cwd=cwd,
         env=env,
-        timeout=600,
+        timeout=900,
+        preexec_fn=_lowest_priority,
     )
 
 
@@ -59,7 +68,15 @@ def _recipe(out: Path) -> tuple[subprocess.CompletedProcess[str], ...]:
            "WEIGHTS_OUT": str(out / "ship" / "model.pt")}  # fmt: skip
     command = ["bash", str(ROOT / "benchmarks" / "train_lite.sh")]
     return tuple(
-        subprocess.run(command, capture_output=True, text=True, check=False, env=env, timeout=600)
+        subprocess.run(
+            command,
+            capture_output=True,
+            text=True,
+            check=False,
+            env=env,
+            timeout=900,
+            preexec_fn=_lowest_priority,
+        )
         for _ in range(2)
     )
 
@@ -139,18 +156,30 @@ class Runs:
         self._pool.shutdown(wait=True, cancel_futures=True)
 
 
+#: Where tests/conftest.py keeps the runs it started as the session began.
+RUNS = pytest.StashKey[Runs]()
+
+
+def wanted_runs(items: list[pytest.Item]) -> set[str]:
+    """The smoke runs the selected tests of this module check."""
+    here = Path(__file__).resolve()
+    return {
+        run
+        for item in items
+        if Path(str(item.path)).resolve() == here
+        for run in RUNS_OF.get(getattr(item, "originalname", item.name), ())
+    }
+
+
 @pytest.fixture(scope="module")
 def runs(
     request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
 ) -> Iterator[Runs]:
-    here = Path(__file__).resolve()
-    wanted = {
-        run
-        for item in request.session.items
-        if Path(str(item.path)).resolve() == here
-        for run in RUNS_OF.get(getattr(item, "originalname", item.name), ())
-    }
-    started = Runs(tmp_path_factory.mktemp("runs"), wanted)
+    early = request.config.stash.get(RUNS, None)
+    if early is not None:  # started with the session (tests/conftest.py), closed at its end
+        yield early
+        return
+    started = Runs(tmp_path_factory.mktemp("runs"), wanted_runs(request.session.items))
     yield started
     started.close()
 
