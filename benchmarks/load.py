@@ -88,7 +88,7 @@ FLEET = "corridor"  # "corridor": N cars on one 300 m road; "groups": groups of 
 CORRIDOR = SimConfig(scenario="corridor", vehicles=3, frames=5, lidar="vlp16", seed=20_000)
 ALWAYS_UP_TO = 3  # ...but not before N = 3: one full group, the §9 case of two neighbours
 KIND, DTYPE = "voxel", "u8"  # VFF, u8 features, zstd
-SLOT_WAIT_MS = 100  # the server's capture-slot deadline
+SLOT_WAIT_MS = 300  # the server's capture-slot deadline (its default)
 SPREADS_MS = "100,1000"  # a sweep per spread: uploads leave uniformly within this after capture
 P99_MS = 250.0  # a step is sustained with client p99 below this and no errors
 P99_1HZ_MS = 1000.0  # ...and keeps up with 1 Hz (every answer before the next capture)

@@ -83,8 +83,12 @@ class EdgeSettings(BaseSettings):
     max_neighbours: int = Field(
         default=8, ge=0, description="Fuse at most this many neighbours, the nearest."
     )
+    # 0.3 s: with 0.1 s, 30 corridor cars whose uploads spread over 100 ms left some of a
+    # slot's uploads for a second pass (1.6 passes per slot, client p99 2.0 s); with 0.3 s one
+    # pass takes them all (p99 830 ms; benchmarks/results/load.md). Waiting costs nothing when
+    # every expected neighbour comes; the deadline only bounds the wait for one that does not.
     slot_wait: float = Field(
-        default=0.1, ge=0, le=10, description="Deadline (s) to wait for a slot's neighbours."
+        default=0.3, ge=0, le=10, description="Deadline (s) to wait for a slot's neighbours."
     )
     max_refusions: int = Field(
         default=2, ge=0, description="Re-fusions of a frame for its slot's late neighbours."

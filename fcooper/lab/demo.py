@@ -252,7 +252,7 @@ def _edge(procs: Processes, enrolled: Path, config: DemoConfig) -> tuple[str, in
     port = _free_port()
     url = f"http://127.0.0.1:{port}"
     options = {"host": "127.0.0.1", "port": port, "keys-dir": enrolled}
-    options |= {"slot-wait": config.slot_wait_s, "log-level": "warning"}
+    options |= {"slot-wait": config.slot_wait_s, "log-level": "info"}
     edge = procs.start("edge", [*program(*EDGE), "serve", *_flags(options)])
     ready = _http_ready(f"{url}/readyz")
     _wait_ready(ready, edge, "edge-server", procs, "edge", config.startup_timeout_s)
@@ -263,7 +263,7 @@ def _proxy(procs: Processes, edge_url: str, config: DemoConfig) -> tuple[str, in
     """``netem proxy`` on a free port in front of the edge, listening; its URL and pid."""
     port = _free_port()
     options = {"listen": f"127.0.0.1:{port}", "upstream": edge_url.removeprefix("http://")}
-    options |= {"profile": config.link, "log-level": "warning"}
+    options |= {"profile": config.link, "log-level": "info"}
     proxy = procs.start("netem", [*program(*NETEM), "proxy", *_flags(options)])
     _wait_ready(_tcp_ready(port), proxy, "netem proxy", procs, "netem", config.startup_timeout_s)
     return f"http://127.0.0.1:{port}", proxy.pid
