@@ -59,6 +59,7 @@ from load import (
     wait_ready,
 )
 
+from fcooper.codec import WireFrame, decode, encode
 from fcooper.lab.fuzz import mutate
 from fcooper.lab.machine import (
     StepLog,
@@ -230,8 +231,6 @@ def _attack(url: str, seconds: float, key_bytes: bytes, frames: list[Upload], co
 
 def signed_upload_body(upload: Any, t: float, seq: int) -> bytes:
     """The attacker's copy of a fleet frame's body, re-encoded under its own id, seq and time."""
-    from fcooper.codec import WireFrame, decode, encode
-
     frame = decode(upload.body, "zstd")
     mine = WireFrame(ATTACKER, seq, t, frame.pose, frame.model, frame.payload, frame.pose_sigma)
     return encode(mine)

@@ -265,7 +265,7 @@ class Authenticator:
             key = self.keys.get(claim.vehicle_id)
             if key is None:
                 log.info("frame for vehicle %r, which has no key enrolled", claim.vehicle_id)
-                raise UnknownVehicleError(_refused(claim))
+                raise UnknownVehicleError(_refused(claim.vehicle_id))
         self.replay.check(claim)
         return key
 
@@ -284,14 +284,13 @@ class Authenticator:
             )
         except SignatureError as exc:
             log.info("vehicle %s: %s", claim.vehicle_id, exc)
-            raise SignatureError(_refused(claim)) from None
+            raise SignatureError(_refused(claim.vehicle_id)) from None
 
     def check_read(self, vehicle_id: str, headers: Mapping[str, str], path: str) -> None:
         """A vehicle's signed read of ``path`` (:func:`fcooper.signing.read_headers`): the
         signature of ``vehicle_id``'s key, at a time inside the clock window; else 403 (one
         answer for a forgery, an unknown id and another vehicle's) or 409 ``stale``."""
         claimed = headers.get(HEADERS.vehicle, "")
-        claim = Claim(vehicle_id, 0, math.nan, headers.get(HEADERS.signature))
         key = self.keys.get(vehicle_id) if claimed == vehicle_id else None
         try:
             t = float(headers.get(HEADERS.time, "nan"))
@@ -300,7 +299,7 @@ class Authenticator:
             verify_read(key, headers.get(HEADERS.signature, ""), vehicle_id, t, path)
         except (SignatureError, ValueError) as exc:
             log.info("read of %s by %r: %s", path, claimed, exc)
-            raise SignatureError(_refused(claim)) from None
+            raise SignatureError(_refused(vehicle_id)) from None
         if self._window is not None and abs(t - self._wall_clock()) > self._window:
             raise StaleError(f"read signed {t - self._wall_clock():+.1f} s from the edge's clock")
 
@@ -341,9 +340,9 @@ def _read_replay(path: Path) -> dict[str, tuple[int, float]]:
     return table
 
 
-def _refused(claim: Claim) -> str:
+def _refused(vehicle_id: str) -> str:
     """One answer for a forged signature and an unknown vehicle (the log says which)."""
     return (
-        f"vehicle {claim.vehicle_id}: the signature does not verify with a key enrolled for "
+        f"vehicle {vehicle_id}: the signature does not verify with a key enrolled for "
         "this vehicle"
     )

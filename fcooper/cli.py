@@ -458,6 +458,28 @@ def evaluate(
             console.print(f"wrote {path}")
 
 
+def _val_samples(
+    weights: Path | None, data_root: Path | None, scenes: int, frames: int
+) -> tuple[Path, Any, Any]:
+    """The weights file (default: shipped), its loaded detector and the val split's samples
+    (own truth): what the manifest commands measure on."""
+    from fcooper.lab.datasets import DataSpec, scene_set
+    from fcooper.lab.inspection import DEFAULT_MIN_POINTS
+    from fcooper.lab.samples import GroundTruth
+    from fcooper.model.weights import load_detector
+
+    path = _weights(weights)
+    loaded = load_detector(path)
+    samples = scene_set(
+        "val",
+        DataSpec(_data_root(data_root), scenes, frames),
+        loaded.detector.config.grid,
+        DEFAULT_MIN_POINTS,
+        GroundTruth.OWN,
+    )
+    return path, loaded, samples
+
+
 @app.command("rank-channels")
 def rank_channels_command(
     weights: Annotated[
@@ -480,21 +502,10 @@ def rank_channels_command(
 ) -> None:
     """Rank the spatial channels by their effect on the detection loss (val split)."""
     from fcooper.lab.channels import rank_channels
-    from fcooper.lab.datasets import DataSpec, scene_set
-    from fcooper.lab.inspection import DEFAULT_MIN_POINTS
-    from fcooper.lab.samples import GroundTruth
-    from fcooper.model.weights import load_detector, update_manifest
+    from fcooper.model.weights import update_manifest
 
     _set_threads(threads)
-    weights = _weights(weights)
-    loaded = load_detector(weights)
-    samples = scene_set(
-        "val",
-        DataSpec(_data_root(data_root), scenes, frames),
-        loaded.detector.config.grid,
-        DEFAULT_MIN_POINTS,
-        GroundTruth.OWN,
-    )
+    weights, loaded, samples = _val_samples(weights, data_root, scenes, frames)
     with _progress() as progress:
         task = progress.add_task("rank channels", total=loaded.detector.config.spatial_channels)
         order, increase = rank_channels(
@@ -536,21 +547,10 @@ def feature_bounds_command(
     """Record every feature channel's largest value on the val split in the manifest (the
     edge refuses frames far outside them: docs/edge.md, plausibility)."""
     from fcooper.lab.channels import feature_bounds
-    from fcooper.lab.datasets import DataSpec, scene_set
-    from fcooper.lab.inspection import DEFAULT_MIN_POINTS
-    from fcooper.lab.samples import GroundTruth
-    from fcooper.model.weights import load_detector, update_manifest
+    from fcooper.model.weights import update_manifest
 
     _set_threads(threads)
-    weights = _weights(weights)
-    loaded = load_detector(weights)
-    samples = scene_set(
-        "val",
-        DataSpec(_data_root(data_root), scenes, frames),
-        loaded.detector.config.grid,
-        DEFAULT_MIN_POINTS,
-        GroundTruth.OWN,
-    )
+    weights, loaded, samples = _val_samples(weights, data_root, scenes, frames)
     with _progress() as progress:
         task = progress.add_task("feature bounds", total=len(samples))
         bounds = feature_bounds(

@@ -178,6 +178,28 @@ def _until(process: subprocess.Popen[str], text: str, seen: list[str]) -> None:
     raise AssertionError("".join(seen))
 
 
+def _first_answer(command: Any, args: list[str], seen: list[str]) -> subprocess.Popen[str]:
+    """``vehicle-client ARGS`` started, once its first capture is answered."""
+    process = subprocess.Popen(command(*args), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                               text=True)  # fmt: skip
+    try:
+        _until(process, "frame 0: ok", seen)
+    except BaseException:
+        process.kill()
+        raise
+    return process
+
+
+def _to_the_end(process: subprocess.Popen[str], seen: list[str]) -> None:
+    try:
+        assert process.stderr is not None
+        seen += process.stderr.readlines()
+        process.wait(60)
+    finally:
+        if process.poll() is None:
+            process.kill()
+
+
 def test_the_fleet_rides_through_an_edge_restart(
     fleet: Any, long_drive: Path, tmp_path: Path, serve_edge: Any, command: Any
 ) -> None:
@@ -189,22 +211,14 @@ def test_the_fleet_rides_through_an_edge_restart(
     seen: list[str] = []
     with serve_edge(fleet.enrolled, *options) as (url, _):
         args = ["--frames", str(long_drive), "--server", url, "--keys-dir", str(fleet.keys)]
-        process = subprocess.Popen(
-            command(*args, "--link", "ideal", "--rate", "1", "--report", str(out)),
-            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-        )  # fmt: skip
-        try:
-            _until(process, "frame 0: ok", seen)
-        except BaseException:
-            process.kill()
-            raise
+        process = _first_answer(
+            command, [*args, "--link", "ideal", "--rate", "1", "--report", str(out)], seen
+        )
     port = url.rsplit(":", 1)[1]
     try:
         _until(process, "edge unreachable", seen)  # the fleet notices, and goes on
         with serve_edge(fleet.enrolled, *options, "--port", port):
-            assert process.stderr is not None
-            seen += process.stderr.readlines()
-            process.wait(60)
+            _to_the_end(process, seen)
     finally:
         if process.poll() is None:
             process.kill()
@@ -227,23 +241,9 @@ def test_an_edge_that_stays_down_stops_the_run(
     out, seen = tmp_path / "report.json", []
     with serve_edge(fleet.enrolled, "--slot-wait", "0.2") as (url, _):
         args = ["--frames", str(long_drive), "--server", url, "--keys-dir", str(fleet.keys)]
-        process = subprocess.Popen(
-            command(*args, "--link", "ideal", "--rate", "2", "--outage", "1", "--report",
-                    str(out)),
-            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-        )  # fmt: skip
-        try:
-            _until(process, "frame 0: ok", seen)
-        except BaseException:
-            process.kill()
-            raise
-    try:
-        assert process.stderr is not None
-        seen += process.stderr.readlines()
-        process.wait(60)
-    finally:
-        if process.poll() is None:
-            process.kill()
+        options = ["--link", "ideal", "--rate", "2", "--outage", "1", "--report", str(out)]
+        process = _first_answer(command, [*args, *options], seen)
+    _to_the_end(process, seen)
     text = "".join(seen)
     assert process.returncode == 1, text
     assert "longer than --outage 1 s" in text and "Traceback" not in text
