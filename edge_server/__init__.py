@@ -11,9 +11,11 @@ boxes. Modules, outside in:
   ``cli`` (``edge-server serve | enroll``);
 - ``body`` (encoding and the body cap), ``auth`` (keys, signatures, replay), ``ratelimit``
   (per-vehicle token buckets), ``pipeline`` (one upload end to end, re-fusions), ``slots``
-  (capture-slot waits), ``inference`` (the bounded pool), ``store`` (per-vehicle latest
-  frames), ``model`` (the detector, its codec limits and the memory budget), ``metrics``
-  (Prometheus), ``dashboard`` (the bounded frame log behind ``GET /dashboard``).
+  (capture-slot waits), ``area`` (one pass per capture slot), ``inference`` (the bounded
+  pool), ``store`` (per-vehicle latest frames), ``shared`` (what several edges share through
+  Redis), ``plausibility`` (claims no honest vehicle makes), ``protocol`` (uvicorn's own
+  refusals as JSON), ``model`` (the detector, its codec limits and the memory budget),
+  ``metrics`` (Prometheus), ``dashboard`` (the bounded frame log behind ``GET /dashboard``).
 """
 
 __version__ = "0.1.0"

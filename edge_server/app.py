@@ -2,9 +2,10 @@
 
 Nothing heavy happens at import or in :func:`create_app`: the lifespan hook loads the model
 once (in a thread, so the loop stays free), builds the store, the checks and the pools, and
-starts the TTL sweeper; shutdown stops them. A caller that has already loaded the model (the
-CLI, so that a bad weights file or an unaffordable memory budget is one readable line before
-uvicorn starts) passes it as ``model``.
+starts the TTL sweeper (and, with a shared Redis, the subscription to the other edges'
+frames: :mod:`edge_server.shared`); shutdown stops them. A caller that has already loaded the
+model (the CLI, so that a bad weights file or an unaffordable memory budget is one readable
+line before uvicorn starts) passes it as ``model``.
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ from edge_server.pipeline import FramePipeline
 from edge_server.ratelimit import RateLimiter
 from edge_server.routers import dashboard, frames, health, info, metrics, vehicles
 from edge_server.settings import EdgeSettings, get_settings
+from edge_server.shared import Cells, SharedState
 from edge_server.store import MemoryStore
 from fcooper.heap import retain_freed_memory
 
@@ -51,7 +53,7 @@ def _build_state(settings: EdgeSettings, model: EdgeModel, metrics: EdgeMetrics)
     pool = InferencePool(
         settings.inference_workers, settings.queue_size, max_wait=settings.max_queue_wait
     )
-    pipeline = FramePipeline(settings, model, store, auth, rate, pool, metrics)
+    pipeline = FramePipeline(settings, model, store, auth, rate, pool, metrics, _shared(settings))
     metrics.store_max_bytes.set(settings.max_store_bytes)
     metrics.store_max_vehicles.set(settings.max_vehicles)
     metrics.memory_budget.set(settings.memory_budget_bytes)
@@ -61,6 +63,22 @@ def _build_state(settings: EdgeSettings, model: EdgeModel, metrics: EdgeMetrics)
     metrics.queue_depth.set_function(lambda: pool.depth)
     metrics.in_flight.set_function(lambda: pipeline.in_flight)
     return EdgeState(settings, model, store, auth, pipeline, metrics)
+
+
+def _shared(settings: EdgeSettings) -> SharedState | None:
+    """The edge's side of the shared Redis, if one is configured (no round trip yet)."""
+    if settings.redis_url is None:
+        return None
+    reach = None if settings.coverage is None else settings.coverage + settings.comm_range
+    return SharedState.connect(
+        settings.redis_url.get_secret_value(),
+        settings.redis_timeout,
+        prefix=settings.redis_prefix,
+        cells=Cells(settings.share_cell, settings.area_origin, reach),
+        ttl=settings.ttl,
+        rate=settings.rate_limit_hz,
+        burst=settings.rate_burst,
+    )
 
 
 async def _sweep(state: EdgeState) -> None:
@@ -91,15 +109,21 @@ def create_app(settings: EdgeSettings | None = None, *, model: EdgeModel | None 
         if config.allow_unsigned:
             log.warning(UNSIGNED_WARNING)
         app.state.edge = state
-        sweeper = asyncio.create_task(_sweep(state))
+        tasks = [asyncio.create_task(_sweep(state))]
+        shared = state.pipeline.shared
+        if shared is not None:
+            tasks.append(asyncio.create_task(shared.follow(state.pipeline.receive)))
         log.info("edge ready: model %s, kinds %s", loaded.model_id, ",".join(config.kinds))
         try:
             yield
         finally:
             app.state.edge = None
-            sweeper.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await sweeper
+            for task in tasks:
+                task.cancel()
+                with contextlib.suppress(asyncio.CancelledError):
+                    await task
+            if shared is not None:
+                await shared.close()
             await asyncio.to_thread(state.pipeline.close)
             await asyncio.to_thread(state.auth.replay.save)
 

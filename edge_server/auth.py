@@ -218,13 +218,23 @@ class ReplayGuard:
         what the vehicle's entry was (for :meth:`rollback`)."""
         self.check(claim)
         before = self._last.get(claim.vehicle_id)
+        self._record(claim.vehicle_id, claim.seq, claim.t)
+        return before
+
+    def advance(self, vehicle_id: str, seq: int, t: float) -> None:
+        """Record a frame another edge took (:mod:`edge_server.shared`) unless this table is
+        past it already: its replays are then refused here before their body is read."""
+        last = self._last.get(vehicle_id)
+        if last is None or last[0] < seq:
+            self._record(vehicle_id, seq, t)
+
+    def _record(self, vehicle_id: str, seq: int, t: float) -> None:
         with self._lock:
-            self._last[claim.vehicle_id] = (claim.seq, claim.t)
-            self._last.move_to_end(claim.vehicle_id)
+            self._last[vehicle_id] = (seq, t)
+            self._last.move_to_end(vehicle_id)
             while self._max is not None and len(self._last) > self._max:
                 self._last.popitem(last=False)
             self._dirty = True
-        return before
 
     def rollback(self, claim: Claim, before: tuple[int, float] | None) -> None:
         """Undo :meth:`commit` of ``claim`` (its frame was not taken), unless a later frame
@@ -343,6 +353,5 @@ def _read_replay(path: Path) -> dict[str, tuple[int, float]]:
 def _refused(vehicle_id: str) -> str:
     """One answer for a forged signature and an unknown vehicle (the log says which)."""
     return (
-        f"vehicle {vehicle_id}: the signature does not verify with a key enrolled for "
-        "this vehicle"
+        f"vehicle {vehicle_id}: the signature does not verify with a key enrolled for this vehicle"
     )

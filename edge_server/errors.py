@@ -31,7 +31,9 @@ The core's tree (:mod:`fcooper.errors`) plus what only a service can refuse::
           ├── EncodingError        415 encoding  Content-Encoding not accepted
           ├── RateLimitedError     429 rate_limited  (Retry-After)
           ├── SaturatedError       503 saturated     inference queue or in-flight cap full
-          └── StoreFullError       503 store_full    max vehicles or stored bytes reached
+          ├── StoreFullError       503 store_full    max vehicles or stored bytes reached
+          └── SharedStateError     503 shared_state  the Redis that several edges share is
+                                                     unreachable or too slow (shared.py)
 
 Malformed frames are 400, not 422: the body cannot be read as a frame at all, or carries values
 no frame may hold; FastAPI's own 422 stays for malformed query and path parameters, in the same
@@ -69,6 +71,7 @@ __all__ = [
     "ReadAccessError",
     "ReplayError",
     "SaturatedError",
+    "SharedStateError",
     "StaleError",
     "StoreFullError",
     "UnknownVehicleError",
@@ -155,6 +158,11 @@ class StoreFullError(_RetryError):
     ``retry_after`` seconds (the TTL)."""
 
 
+class SharedStateError(_RetryError):
+    """The Redis shared by several edges (:mod:`edge_server.shared`) did not answer in time;
+    nothing was recorded, and the frame may be sent again."""
+
+
 # Most specific first: the first class that matches decides.
 _STATUS: tuple[tuple[type[Exception], int, str], ...] = (
     (HeaderError, 400, "header"),
@@ -174,6 +182,7 @@ _STATUS: tuple[tuple[type[Exception], int, str], ...] = (
     (RateLimitedError, 429, "rate_limited"),
     (SaturatedError, 503, "saturated"),
     (StoreFullError, 503, "store_full"),
+    (SharedStateError, 503, "shared_state"),
 )
 
 

@@ -13,7 +13,9 @@ them, is the body coming in over the network: on a radio link, most of the uplin
    kind, and :func:`fcooper.edge.check_model` refuses another model, grid or channel count
    (409) before it is stored, and :mod:`edge_server.plausibility` refuses claims no honest
    vehicle could make (400 ``implausible``: a pose out of reach, features out of the model's
-   range, impossible late boxes);
+   range, impossible late boxes); with a shared Redis (:mod:`edge_server.shared`), ``share``:
+   the replay order and rate limit of every edge, and the frame published to them (one round
+   trip; 409, 429 or 503 ``shared_state`` and nothing recorded otherwise);
 3. the store keeps it as its vehicle's latest; earlier vehicles of the same slot that missed
    it are queued for a re-fusion;
 4. ``slot_wait``: the request waits (asyncio) for the neighbours expected in its slot
@@ -30,6 +32,11 @@ the pool's spare thread when no upload waits for a worker, and at most ``max_ref
 per frame; in area mode the late upload's own pass of the slot brings every earlier vehicle
 the newcomer. Either way its stored detections (``GET /v1/vehicles/{id}/detections``) then
 carry the neighbour, with ``revision`` counting up.
+
+Shared (:meth:`FramePipeline.receive`): what other edges take is decoded into the store as a
+mirrored entry, wakes the slot waits, and is fused as a neighbour; it is never answered for
+nor re-fused here, and its detections are the ones its own edge published. Every answer given
+here is published in turn.
 """
 
 from __future__ import annotations
@@ -61,6 +68,7 @@ from edge_server.plausibility import Plausibility
 from edge_server.ratelimit import RateLimiter
 from edge_server.schemas import FrameResult, Mode, SkippedNeighbour
 from edge_server.settings import EdgeSettings
+from edge_server.shared import Published, SharedState
 from edge_server.slots import SlotBoard, fusable, missing_neighbours
 from edge_server.store import StoredFrame, VehicleStore
 from fcooper.area import Area, AreaAnswer, AreaResult
@@ -69,7 +77,7 @@ from fcooper.codec import (
     decode,
 )
 from fcooper.edge import EdgeResult, FusionSettings, check_model, fuse_and_detect
-from fcooper.errors import InputError
+from fcooper.errors import FCooperError, InputError
 from fcooper.signing import HEADERS
 
 __all__ = ["FramePipeline", "Upload", "fusion_settings"]
@@ -146,8 +154,10 @@ class FramePipeline:
         rate: RateLimiter,
         pool: InferencePool,
         metrics: EdgeMetrics,
+        shared: SharedState | None = None,
     ) -> None:
         self.settings = settings
+        self.shared = shared
         self.model = model
         self.store = store
         self.auth = auth
@@ -165,6 +175,7 @@ class FramePipeline:
         self._decoder = ThreadPoolExecutor(settings.decode_workers, "fcooper-decode")
         self.in_flight = 0
         self._updates: dict[str, asyncio.Event] = {}  # readers waiting for new detections
+        self._publishing: set[asyncio.Task[None]] = set()  # answers on their way to Redis
         self.area: AreaSlots | None = None
         if settings.fusion == "area":
             self.area = AreaSlots(
@@ -277,6 +288,10 @@ class FramePipeline:
         )
         seconds["decode"] = time.perf_counter() - start
         self._check(frame, upload.claim)
+        if self.shared is not None:
+            start = time.perf_counter()
+            await self.shared.take(upload.claim, frame, upload.body, upload.compression)
+            seconds["share"] = time.perf_counter() - start
         self.store.put(frame, len(upload.body))
         return frame, seconds
 
@@ -344,12 +359,55 @@ class FramePipeline:
             answer = _result(frame, mine, mine.times or result.times)
             self._set_detections(frame.vehicle_id, answer)
 
-    def _set_detections(self, vehicle_id: str, answer: FrameResult) -> bool:
-        """The store's latest detections of the vehicle, and its waiting readers woken."""
+    def _set_detections(
+        self, vehicle_id: str, answer: FrameResult, origin: str | None = None
+    ) -> bool:
+        """The store's latest detections of the vehicle, and its waiting readers woken; only
+        the answers of the edge that took its frame (``origin``: another edge's, published).
+        This edge's own answers are published to the others."""
+        entry = self.store.get(vehicle_id)
+        if entry is None or entry.origin != origin:
+            return False
         updated = self.store.set_detections(vehicle_id, answer)
         if updated and (waiting := self._updates.pop(vehicle_id, None)) is not None:
             waiting.set()
+        if updated and origin is None and self.shared is not None:
+            task = asyncio.create_task(
+                self.shared.answered(entry.frame, answer.model_dump_json().encode())
+            )
+            self._publishing.add(task)
+            task.add_done_callback(self._publishing.discard)
         return updated
+
+    async def receive(self, published: Published) -> None:
+        """What another edge sharing the Redis took (a frame: decoded and stored as mirrored,
+        the slot waits woken) or answered (the detections of a mirrored frame)."""
+        vid, entry = published.vehicle_id, self.store.get(published.vehicle_id)
+        if published.kind == "answer":
+            if entry is not None and entry.frame.seq == published.seq:
+                try:
+                    answer = FrameResult.model_validate_json(published.body)
+                except ValueError as exc:
+                    log.warning("answer to %s from %s unreadable: %s", vid, published.origin, exc)
+                    return
+                self._set_detections(vid, answer, origin=published.origin)
+            return
+        if entry is not None and entry.frame.seq >= published.seq:
+            return  # this edge has as new a frame already
+        try:
+            frame = await asyncio.get_running_loop().run_in_executor(
+                self._decoder, decode, published.body, published.compression, self.model.limits
+            )
+            if (frame.vehicle_id, frame.seq) != (vid, published.seq):
+                raise InputError("frame", f"is {frame.vehicle_id} {frame.seq}, not as published")
+            self.store.put(frame, len(published.body), origin=published.origin)
+        except FCooperError as exc:  # a bad frame in Redis, this store full: not fused here
+            log.warning(
+                "frame %s %d from %s not mirrored: %s", vid, published.seq, published.origin, exc
+            )
+            return
+        self.auth.replay.advance(vid, frame.seq, frame.t)
+        await self.board.arrived()
 
     async def updated(self, vehicle_id: str, timeout: float) -> None:
         """Return when the vehicle's detections change, or after ``timeout`` seconds (a long
@@ -364,7 +422,11 @@ class FramePipeline:
         """Whether fusion would now take in one of ``candidates`` that the entry's answered
         detections lack, and the entry may still be re-fused. No detections yet: its own
         request is still in flight and will see the candidates itself."""
-        if entry.detections is None or entry.revision >= self.settings.max_refusions:
+        if (
+            entry.origin is not None  # another edge's: it re-fuses its own
+            or entry.detections is None
+            or entry.revision >= self.settings.max_refusions
+        ):
             return False
         # On the event loop for every stored vehicle at each upload: the capture time first,
         # which rules out all but the upload's own slot before any geometry is looked at.

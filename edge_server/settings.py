@@ -188,6 +188,22 @@ class EdgeSettings(BaseSettings):
         default=None,
         description="Keep each vehicle's last seq and time here across restarts (JSON).",
     )
+    redis_url: SecretStr | None = Field(
+        default=None,
+        description="Share replay state, rate limits, frames and answers with every edge on "
+        "this Redis (redis://[:password@]host:port/db; default: this edge alone).",
+    )
+    redis_prefix: str = Field(
+        default="fcooper",
+        pattern=r"^[A-Za-z0-9_.-]{1,32}$",
+        description="Key and channel prefix in Redis: edges with the same one share.",
+    )
+    redis_timeout: PositiveFloat = Field(
+        default=0.5, description="Seconds a Redis call may take before the upload gets 503."
+    )
+    share_cell: PositiveFloat = Field(
+        default=250.0, description="Side (m) of the area cells frames are published by."
+    )
     log_level: Literal["critical", "error", "warning", "info", "debug"] = Field(
         default="info", description="Log level of the edge and uvicorn."
     )

@@ -2,9 +2,11 @@
 
 The edge keeps one hash table per vehicle (the paper's "per-vehicle hash table"): its latest
 payload (voxel table, spatial map, points or boxes) with pose, pose sigma, capture time and
-seq, and the detections last computed for it. :class:`VehicleStore` is the narrow interface a
-shared backend (several edge replicas, neighbouring roadside units) will implement later;
-:class:`MemoryStore` is the in-process one. Both are used from the event loop only.
+seq, and the detections last computed for it. :class:`VehicleStore` is the narrow interface;
+:class:`MemoryStore` is the in-process one, used from the event loop only. Several edges (replicas,
+neighbouring roadside units) each keep their own and share through Redis
+(:mod:`edge_server.shared`): what another edge took is stored here too, *mirrored* (its
+``origin`` names that edge), so that fusion reads every neighbour at memory speed.
 
 Bounds: a vehicle not heard from for ``ttl`` seconds (the edge's monotonic clock, not capture
 time: simulated scenes run on a scenario clock) is evicted; a new vehicle beyond
@@ -39,7 +41,8 @@ def payload_bytes(payload: Payload) -> int:
 class StoredFrame:
     """One vehicle's latest frame: the decoded frame, when it arrived (edge monotonic seconds),
     its body size on the wire, what it takes decoded, and the detections last computed for it
-    (``revision`` 0: as answered to the upload; n: after n re-fusions with late neighbours)."""
+    (``revision`` 0: as answered to the upload; n: after n re-fusions with late neighbours).
+    ``origin``: None for a frame this edge took, else the edge that took it (mirrored)."""
 
     frame: WireFrame
     received: float
@@ -50,6 +53,7 @@ class StoredFrame:
     # The vehicle's last detections of an earlier frame and their revision, until this frame's
     # answer is there: a reader (a dashboard) keeps boxes, with their seq and t, meanwhile.
     previous: tuple[FrameResult, int] | None = None
+    origin: str | None = None
 
     def latest_detections(self) -> tuple[FrameResult, int] | None:
         """This frame's detections and revision, else the previous frame's, else None."""
@@ -76,8 +80,9 @@ class StoreStats:
 class VehicleStore(Protocol):
     """The latest frame per vehicle, TTL-evicted and bounded."""
 
-    def put(self, frame: WireFrame, body_bytes: int) -> StoredFrame:
-        """Store ``frame`` as its vehicle's latest (its detections start empty)."""
+    def put(self, frame: WireFrame, body_bytes: int, origin: str | None = None) -> StoredFrame:
+        """Store ``frame`` as its vehicle's latest (its detections start empty); ``origin``:
+        the edge that took it, if another (:class:`StoredFrame`)."""
         ...
 
     def get(self, vehicle_id: str) -> StoredFrame | None: ...
@@ -119,7 +124,7 @@ class MemoryStore:
         self._entries: dict[str, StoredFrame] = {}
         self._bytes = 0
 
-    def put(self, frame: WireFrame, body_bytes: int) -> StoredFrame:
+    def put(self, frame: WireFrame, body_bytes: int, origin: str | None = None) -> StoredFrame:
         self.evict_expired()
         size = payload_bytes(frame.payload)
         old = self._entries.get(frame.vehicle_id)
@@ -131,7 +136,9 @@ class MemoryStore:
                 f"{size} bytes would take the store past {self._max_bytes}", self._ttl, "bytes"
             )
         previous = old.latest_detections() if old is not None else None
-        entry = StoredFrame(frame, self._clock(), body_bytes, size, previous=previous)
+        entry = StoredFrame(
+            frame, self._clock(), body_bytes, size, previous=previous, origin=origin
+        )
         self._entries.pop(frame.vehicle_id, None)  # re-insert: the dict stays ordered by arrival
         self._entries[frame.vehicle_id] = entry
         self._bytes = total

@@ -10,10 +10,12 @@ import os
 import re
 import shutil
 import signal
+import socket
 import subprocess
 import sys
 import tempfile
 import threading
+import time
 from collections.abc import Callable, Iterator
 from contextlib import AbstractContextManager, contextmanager
 from pathlib import Path
@@ -39,12 +41,15 @@ EdgeStarter = Callable[..., AbstractContextManager[tuple[str, list[str]]]]
 
 
 @contextmanager
-def _serve_edge(keys_dir: Path, *options: str) -> Iterator[tuple[str, list[str]]]:
+def _serve_edge(
+    keys_dir: Path, *options: str, killable: bool = False
+) -> Iterator[tuple[str, list[str]]]:
     """``edge-server serve`` of this Python on a free port of 127.0.0.1, reading enrolled keys
     from ``keys_dir``: no ``FCOOPER_EDGE_*`` of the environment, TTL 600 s, no rate limit, no
     clock window, one torch thread, then ``options``. Yields its base URL and its log lines
-    (stderr, drained to the end so the pipe never fills); stops it with SIGTERM (SIGKILL
-    after 30 s) and checks that it shut down cleanly."""
+    (stderr, drained to the end so the pipe never fills; uvicorn's first lines name its pid);
+    stops it with SIGTERM (SIGKILL after 30 s) and checks that it shut down cleanly, unless
+    ``killable`` (the test may kill it)."""
     env = {k: v for k, v in os.environ.items() if not k.startswith("FCOOPER_EDGE")}
     command = [sys.executable, "-c", "from edge_server.cli import main; main()", "serve"]
     command += ["--port", "0", "--keys-dir", str(keys_dir), "--ttl", "600"]
@@ -78,7 +83,8 @@ def _serve_edge(keys_dir: Path, *options: str) -> Iterator[tuple[str, list[str]]
             process.wait(10)
         reader.join(10)
     # uvicorn shuts down cleanly on SIGTERM, then re-raises it: the exit is the signal's.
-    assert process.returncode in (0, -signal.SIGTERM), "".join(log[-20:])
+    clean = (0, -signal.SIGTERM, -signal.SIGKILL) if killable else (0, -signal.SIGTERM)
+    assert process.returncode in clean, "".join(log[-20:])
 
 
 def pytest_collection_finish(session: pytest.Session) -> None:
@@ -112,6 +118,55 @@ def pytest_sessionfinish(session: pytest.Session) -> None:
 def serve_edge() -> EdgeStarter:
     """``with serve_edge(keys_dir, "--slot-wait", "0.5") as (url, log):`` a real edge server."""
     return _serve_edge
+
+
+class RedisServer:
+    """A real ``redis-server`` on a free port of 127.0.0.1, no persistence, the DEBUG command
+    on (``DEBUG SLEEP`` makes it slow for real); :meth:`stop` and :meth:`start` restart it on
+    the same port."""
+
+    def __init__(self, workdir: Path) -> None:
+        self.workdir = workdir
+        with socket.socket() as probe:
+            probe.bind(("127.0.0.1", 0))
+            self.port = probe.getsockname()[1]
+        self.url = f"redis://127.0.0.1:{self.port}/0"
+        self._process: subprocess.Popen[bytes] | None = None
+
+    def start(self) -> None:
+        command = ["redis-server", "--port", str(self.port), "--bind", "127.0.0.1"]
+        command += ["--save", "", "--appendonly", "no", "--enable-debug-command", "local"]
+        command += ["--dir", str(self.workdir)]
+        self._process = subprocess.Popen(
+            command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+        )
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline:
+            with socket.socket() as probe:
+                if probe.connect_ex(("127.0.0.1", self.port)) == 0:
+                    return
+            time.sleep(0.02)
+        raise RuntimeError(f"redis-server did not listen on {self.port}")
+
+    def stop(self) -> None:
+        if self._process is not None:
+            self._process.terminate()
+            self._process.wait(10)
+            self._process = None
+
+
+@pytest.fixture
+def redis_server(tmp_path: Path) -> Iterator[RedisServer]:
+    """A real Redis for the test (skipped, saying why, where redis-server is not installed:
+    .ci/run installs it)."""
+    if shutil.which("redis-server") is None:
+        pytest.skip("redis-server is not installed (Debian: apt-get install redis-server)")
+    server = RedisServer(tmp_path)
+    server.start()
+    try:
+        yield server
+    finally:
+        server.stop()
 
 
 #: A simulated two-car scene (multi-lane, HDL-64E, 1 capture) with cars only the neighbour saw.

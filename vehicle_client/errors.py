@@ -15,8 +15,9 @@ The core's tree (:mod:`fcooper.errors`) plus what only a client meets on the wir
 What each refusal does (:func:`action_for`), by the edge's ``error`` code (docs/edge.md):
 
 - **retry** after ``Retry-After`` (capped), with a fresh seq: 429 ``rate_limited``, 503
-  ``saturated`` / ``store_full``; and, with exponential backoff, a connection reset or a
-  broken response (the request may never have reached the edge);
+  ``saturated`` / ``store_full`` / ``shared_state``, and a balancer's 502 / 504 (the edge
+  replica behind it failed or did not answer; another may); and, with exponential backoff,
+  a connection reset or a broken response (the request may never have reached the edge);
 - **stop the fleet**: 409 ``model`` (the paper's "same model" assumption is broken: every
   frame would be refused), 415 ``encoding`` (the codec chosen is not taken);
 - **stop the vehicle**: 401 ``unsigned``, 403 ``forged`` (its key is wrong or not enrolled:
@@ -81,7 +82,7 @@ class Action(enum.Enum):
     STOP_FLEET = "stop_fleet"
 
 
-_RETRY = {429, 503}
+_RETRY = {429, 502, 503, 504}
 _STOP_FLEET = {"model", "encoding"}
 _STOP_VEHICLE = {"unsigned", "unknown_vehicle", "forged"}
 

@@ -1,5 +1,7 @@
 """``GET /healthz`` (the process answers: never waits on inference) and ``GET /readyz`` (the
-model is loaded and frames are taken)."""
+model is loaded and frames are taken; with a shared Redis, whether its subscription is up:
+uploads are refused 503 ``shared_state`` while Redis is away, on every replica alike, so a
+balancer keeps routing to them)."""
 
 from __future__ import annotations
 
@@ -21,4 +23,8 @@ async def readyz(request: Request) -> JSONResponse:
     state = getattr(request.app.state, "edge", None)
     if state is None:
         return JSONResponse({"status": "loading"}, status_code=503)
-    return JSONResponse({"status": "ready", "model": state.model.model_id})
+    ready = {"status": "ready", "model": state.model.model_id}
+    shared = state.pipeline.shared
+    if shared is not None:  # a flag the subscription keeps: readiness never waits on Redis
+        ready["shared"] = "connected" if shared.connected else "reconnecting"
+    return JSONResponse(ready)

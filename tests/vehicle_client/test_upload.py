@@ -97,9 +97,19 @@ def test_the_sigma_sent_is_the_flag_else_the_recorded_noise() -> None:
     assert pose_sigma(Frame("car0", 0, 0.0, frame.points, frame.pose), None) is None
 
 
-@pytest.mark.parametrize("status_code", ["rate_limited", "saturated"])
-def test_429_and_503_are_retried_under_a_fresh_seq(status_code: str) -> None:
-    status = 429 if status_code == "rate_limited" else 503
+@pytest.mark.parametrize(
+    ("status", "status_code"),
+    [
+        (429, "rate_limited"),
+        (503, "saturated"),
+        (503, "shared_state"),
+        (502, "http"),
+        (504, "http"),
+    ],
+)
+def test_429_503_and_a_balancers_502_504_are_retried_under_a_fresh_seq(
+    status: int, status_code: str
+) -> None:
     sent, seen = _send(
         _replies(
             _error(status, status_code, **{"Retry-After": "1"}), httpx.Response(200, json=ANSWER)
