@@ -245,3 +245,29 @@ async def test_redis_away_or_slow_is_503_with_retry_after_and_the_edge_recovers(
         assert took < 0.9 and health.status_code == 200
         await sleep
         await sleeper.aclose()
+
+
+@pytest.mark.asyncio
+async def test_neighbouring_units_fuse_across_their_border_and_hand_over(
+    edge: EdgeFactory, fleet: Fleet, redis_server: RedisServer
+) -> None:
+    """Two roadside units 200 m apart, each covering 100 m about its origin: a car on one
+    side of the border is fused with one that uploaded to the other unit, and a car that
+    drives across keeps its replay order."""
+    async with AsyncExitStack() as stack:
+        units = [
+            await stack.enter_async_context(
+                _edges(edge, redis_server.url, 1, area_origin=origin, coverage=100.0)
+            )
+            for origin in ((0.0, 0.0), (200.0, 0.0))
+        ]
+        (west,), (east,) = units
+        assert (await _post(west, fleet, "car0", 1, 0.0, x=95.0)).status_code == 200
+        await _until(lambda: _stored(east, "car0"))
+        across = await _post(east, fleet, "car1", 1, 0.0, x=103.0)
+        assert across.status_code == 200 and across.json()["fused"] == ["car0"]
+        # car0 drives on into the east unit's cell: its next frame is taken there, a copy of
+        # its last one is not.
+        assert (await _post(east, fleet, "car0", 2, 1.0, x=105.0)).status_code == 200
+        again = await west.post("/v1/frames", **fleet.upload("car0", 2, 1.0, x=105.0))
+        assert again.status_code == 409 and again.json()["error"] == "replay"
