@@ -65,4 +65,5 @@ step slots "$PY" benchmarks/slots.py
 step link "$PY" benchmarks/link.py
 step fuzz "$PY" benchmarks/fuzz.py
 step soak "$PY" benchmarks/soak.py
+step scale "$PY" benchmarks/scale.py  # needs redis-server and nginx
 step sim_speed "$PY" benchmarks/sim_speed.py

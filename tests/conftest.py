@@ -10,12 +10,10 @@ import os
 import re
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
 import threading
-import time
 from collections.abc import Callable, Iterator
 from contextlib import AbstractContextManager, contextmanager
 from pathlib import Path
@@ -27,6 +25,7 @@ from hypothesis import settings
 
 from fcooper.frames import Frame
 from fcooper.geometry import invert, pose_to_matrix, transform_boxes
+from fcooper.lab.services import RedisServer, ServiceMissingError
 from fcooper.sim import SimConfig, simulate_frames
 
 torch.set_num_threads(1)
@@ -120,53 +119,16 @@ def serve_edge() -> EdgeStarter:
     return _serve_edge
 
 
-class RedisServer:
-    """A real ``redis-server`` on a free port of 127.0.0.1, no persistence, the DEBUG command
-    on (``DEBUG SLEEP`` makes it slow for real); :meth:`stop` and :meth:`start` restart it on
-    the same port."""
-
-    def __init__(self, workdir: Path) -> None:
-        self.workdir = workdir
-        with socket.socket() as probe:
-            probe.bind(("127.0.0.1", 0))
-            self.port = probe.getsockname()[1]
-        self.url = f"redis://127.0.0.1:{self.port}/0"
-        self._process: subprocess.Popen[bytes] | None = None
-
-    def start(self) -> None:
-        command = ["redis-server", "--port", str(self.port), "--bind", "127.0.0.1"]
-        command += ["--save", "", "--appendonly", "no", "--enable-debug-command", "local"]
-        command += ["--dir", str(self.workdir)]
-        self._process = subprocess.Popen(
-            command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
-        )
-        deadline = time.monotonic() + 10
-        while time.monotonic() < deadline:
-            with socket.socket() as probe:
-                if probe.connect_ex(("127.0.0.1", self.port)) == 0:
-                    return
-            time.sleep(0.02)
-        raise RuntimeError(f"redis-server did not listen on {self.port}")
-
-    def stop(self) -> None:
-        if self._process is not None:
-            self._process.terminate()
-            self._process.wait(10)
-            self._process = None
-
-
 @pytest.fixture
 def redis_server(tmp_path: Path) -> Iterator[RedisServer]:
     """A real Redis for the test (skipped, saying why, where redis-server is not installed:
     .ci/run installs it)."""
-    if shutil.which("redis-server") is None:
-        pytest.skip("redis-server is not installed (Debian: apt-get install redis-server)")
-    server = RedisServer(tmp_path)
-    server.start()
     try:
+        server = RedisServer(tmp_path)
+    except ServiceMissingError as exc:
+        pytest.skip(str(exc))
+    with server:
         yield server
-    finally:
-        server.stop()
 
 
 #: A simulated two-car scene (multi-lane, HDL-64E, 1 capture) with cars only the neighbour saw.

@@ -1,5 +1,6 @@
-"""Smoke runs of the service benchmarks (load, slots, end_to_end, fuzz): the real scripts against
-a real ``edge-server`` they start on 127.0.0.1, tiny sizes, results in a temp dir.
+"""Smoke runs of the service benchmarks (load, slots, end_to_end, fuzz, scale): the real scripts
+against a real ``edge-server`` they start on 127.0.0.1 (scale: with a real redis-server and
+nginx), tiny sizes, results in a temp dir.
 
 They check that each script runs end to end and writes well-formed results; timings are never
 asserted. A machine that cannot listen on loopback skips them (an external reason); a server
@@ -11,6 +12,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import shutil
 import socket
 import subprocess
 import sys
@@ -114,3 +116,22 @@ def test_fuzz(tmp_path: Path) -> None:
     payload = _bench("fuzz", tmp_path, "--frames", "12")
     assert sum(payload["statuses"].values()) == 12 and payload["five_xx"] == 0
     assert payload["lockouts"] == [] and payload["rss_mb"]["after"] > 0
+
+
+@pytest.mark.slow
+def test_scale(tmp_path: Path) -> None:
+    for program in ("redis-server", "nginx"):
+        if shutil.which(program) is None:
+            pytest.skip(f"{program} is not installed (.ci/run installs it)")
+    args = ("--duration", "3", "--warmup", "1", "--vehicles", "3", "--fusions", "receiver")
+    out = _bench("scale", tmp_path, *args)
+    steps = {s["setup"]: s for s in out["steps"]}
+    assert set(steps) == {"alone", "redis", "replicas"}
+    for setup, step in steps.items():
+        assert step["requests"] == 9 and step["ok"] + sum(step["errors"].values()) == 9
+        assert _percentiles(step["client_ms"])
+        # Only the edges on Redis time the shared script, and Redis counts its calls.
+        assert ("share" in step["stages_ms"]) == (setup != "alone")
+        assert ("redis_scripts_per_upload" in step) == (setup != "alone")
+    assert steps["redis"]["redis_scripts_per_upload"] >= 1  # the upload's own, at least
+    assert out["district"]["rows"] and {t["verdict"] for t in out["targets"]} <= {"met", "missed"}

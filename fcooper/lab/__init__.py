@@ -14,5 +14,7 @@ lab imports the core. Modules:
 - ``inspection``, ``bev``: what a frame directory holds and its bird's-eye view;
 - ``machine``: the machine a measurement ran on and the benchmark scripts' plumbing;
 - ``demo``, ``demo_plot``: ``fcooper demo`` (edge, link and fleet as processes) and its picture;
-- ``fuzz``: damaged wire frames for the edge's fuzz.
+- ``fuzz``: damaged wire frames for the edge's fuzz;
+- ``services``: ``redis-server`` and an nginx balancer on loopback, for the tests and
+  ``benchmarks/scale.py``.
 """

@@ -1,5 +1,6 @@
-"""Two real ``edge-server`` replicas on one real Redis behind a real nginx: vehicles upload
-through the balancer, one replica is killed mid-run, and no frame it answered 200 is lost.
+"""Two real ``edge-server`` replicas on one real Redis behind a real nginx
+(:mod:`fcooper.lab.services`): vehicles upload through the balancer, one replica is killed
+mid-run, and no frame it answered 200 is lost.
 
 Skipped, saying why, where redis-server or nginx is not installed (.ci/run installs both).
 """
@@ -9,11 +10,7 @@ from __future__ import annotations
 import asyncio
 import os
 import re
-import shutil
 import signal
-import socket
-import subprocess
-import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -23,65 +20,22 @@ import pytest
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 from redis import Redis
 
+from fcooper.lab.services import RedisServer, ServiceMissingError, nginx
 from vehicle_client.upload import Sent, Uploader
 
-from ..conftest import EdgeStarter, RedisServer
+from ..conftest import EdgeStarter
 from .conftest import Fleet
 
 VEHICLES = ("car0", "car1", "car2")
 
 
 @contextmanager
-def _nginx(workdir: Path, upstreams: list[str]) -> Iterator[str]:
-    """nginx on a free port of 127.0.0.1 balancing over ``upstreams`` (round robin; a replica
-    that refuses connections is passed over, its request sent to the next)."""
-    if shutil.which("nginx") is None:
-        pytest.skip("nginx is not installed (Debian: apt-get install nginx-light)")
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        port = probe.getsockname()[1]
-    servers = "\n".join(
-        f"server {u.removeprefix('http://')} max_fails=1 fail_timeout=10s;" for u in upstreams
-    )
-    temp = " ".join(
-        f"{name}_temp_path {workdir}/{name};"
-        for name in ("client_body", "proxy", "fastcgi", "uwsgi", "scgi")
-    )
-    # As root, nginx's workers run as nobody, who cannot enter pytest's 0700 temp directories.
-    user = "user root;" if os.geteuid() == 0 else ""
-    config = workdir / "nginx.conf"
-    config.write_text(f"""
-{user} daemon off; worker_processes 1; pid {workdir}/nginx.pid; error_log {workdir}/error.log;
-events {{ worker_connections 256; }}
-http {{
-  access_log off; {temp}
-  client_max_body_size 64m;
-  upstream edges {{ {servers} keepalive 16; }}
-  server {{
-    listen 127.0.0.1:{port};
-    location / {{
-      proxy_pass http://edges; proxy_http_version 1.1; proxy_set_header Connection "";
-      proxy_next_upstream error timeout; proxy_read_timeout 30s;
-    }}
-  }}
-}}
-""")
-    process = subprocess.Popen(
-        ["nginx", "-p", str(workdir), "-e", f"{workdir}/error.log", "-c", str(config)],
-        stderr=subprocess.PIPE,
-    )
+def _balancer(workdir: Path, upstreams: list[str]) -> Iterator[str]:
     try:
-        deadline = time.monotonic() + 10
-        while True:
-            with socket.socket() as probe:
-                if probe.connect_ex(("127.0.0.1", port)) == 0:
-                    break
-            assert process.poll() is None and time.monotonic() < deadline, process.stderr
-            time.sleep(0.02)
-        yield f"http://127.0.0.1:{port}"
-    finally:
-        process.terminate()
-        process.wait(10)
+        with nginx(workdir, upstreams) as url:
+            yield url
+    except ServiceMissingError as exc:
+        pytest.skip(str(exc))
 
 
 def _pid(log: list[str]) -> int:
@@ -138,7 +92,7 @@ def test_a_replica_killed_mid_run_loses_no_accepted_frame(
     with (
         serve_edge(keys[0], *options) as (one, _),
         serve_edge(keys[0], *options, killable=True) as (two, two_log),
-        _nginx(tmp_path, [one, two]) as balancer,
+        _balancer(tmp_path, [one, two]) as balancer,
     ):
         sent = asyncio.run(_drive(balancer, fleet, keys[1], 12, 4, _pid(two_log)))
         # Every frame was answered in the end, and not all by the survivor: the other

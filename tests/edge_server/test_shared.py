@@ -21,8 +21,8 @@ from redis.asyncio import Redis
 from edge_server.auth import Claim
 from edge_server.errors import RateLimitedError, ReplayError
 from edge_server.shared import Cells, Published, SharedState
+from fcooper.lab.services import RedisServer
 
-from ..conftest import RedisServer
 from .conftest import EdgeFactory, Fleet
 
 
