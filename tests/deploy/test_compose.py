@@ -118,3 +118,49 @@ def test_podman_compose_reads_it() -> None:
     assert out.returncode == 0, out.stderr
     for service in LONG_RUNNING | {"fleet-init"}:
         assert f"  {service}:" in out.stdout
+
+
+@pytest.fixture(scope="module")
+def scaled() -> dict[str, Any]:
+    """``docker compose -f compose.yaml -f compose.scale.yaml config``: the scale-out stack."""
+    files = ["--file", str(COMPOSE), "--file", str(REPO / "compose.scale.yaml")]
+    out = subprocess.run(
+        [_tool("docker-compose"), *files, "config", "--format", "json"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env={"PATH": "/usr/bin:/bin"},
+    )
+    assert out.returncode == 0, out.stderr
+    return dict(json.loads(out.stdout))
+
+
+def test_the_scaled_stack_puts_replicas_on_redis_behind_the_balancer(
+    scaled: dict[str, Any],
+) -> None:
+    services = scaled["services"]
+    assert set(services) == LONG_RUNNING | {"fleet-init", "redis", "balancer"}
+    edge = services["edge"]
+    assert edge["deploy"]["replicas"] == 2 and not edge.get("ports")  # the balancer's port
+    assert edge["environment"]["FCOOPER_EDGE_REDIS_URL"] == "redis://redis:6379/0"
+    assert "FCOOPER_EDGE_REPLAY_FILE" not in edge["environment"]  # in Redis, not one file
+    assert edge["depends_on"]["redis"]["condition"] == "service_healthy"
+    assert [p["target"] for p in services["balancer"]["ports"]] == [8000]
+    assert "balancer:8000" in services["link"]["command"]
+    assert services["link"]["depends_on"]["balancer"]["condition"] == "service_healthy"
+    assert [v["source"] for v in services["redis"]["volumes"]] == ["redis-data"]
+    assert "--appendonly" in services["redis"]["command"]  # the replay state survives
+    assert any("prometheus-replicas.yml" in c for c in services["prometheus"]["command"])
+    for name in ("redis", "balancer"):
+        assert services[name]["healthcheck"]["test"][0] == "CMD", name
+        assert (REPO / f"deploy/{name}/Dockerfile.debian").is_file()  # no registry needed
+
+
+@pytest.mark.parametrize("name", ["prometheus.yml", "prometheus-replicas.yml"])
+def test_the_prometheus_configurations_are_valid(name: str) -> None:
+    promtool = shutil.which("promtool")
+    if promtool is None:
+        pytest.skip("no promtool (apt-get install prometheus)")
+    path = REPO / "deploy/prometheus" / name
+    out = subprocess.run([promtool, "check", "config", str(path)], capture_output=True, text=True)
+    assert out.returncode == 0, out.stdout + out.stderr
