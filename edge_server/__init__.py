@@ -13,9 +13,10 @@ boxes. Modules, outside in:
   (per-vehicle token buckets), ``pipeline`` (one upload end to end, re-fusions), ``slots``
   (capture-slot waits), ``area`` (one pass per capture slot), ``inference`` (the bounded
   pool), ``store`` (per-vehicle latest frames), ``shared`` (what several edges share through
-  Redis), ``plausibility`` (claims no honest vehicle makes), ``protocol`` (uvicorn's own
-  refusals as JSON), ``model`` (the detector, its codec limits and the memory budget),
-  ``metrics`` (Prometheus), ``dashboard`` (the bounded frame log behind ``GET /dashboard``).
+  Redis), ``passes`` (one area pass per slot across them), ``plausibility`` (claims no
+  honest vehicle makes), ``protocol`` (uvicorn's own refusals as JSON), ``model`` (the
+  detector, its codec limits and the memory budget), ``metrics`` (Prometheus),
+  ``dashboard`` (the bounded frame log behind ``GET /dashboard``).
 """
 
 __version__ = "0.1.0"

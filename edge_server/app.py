@@ -123,6 +123,7 @@ def create_app(settings: EdgeSettings | None = None, *, model: EdgeModel | None 
                 with contextlib.suppress(asyncio.CancelledError):
                     await task
             if shared is not None:
+                await state.pipeline.drain()
                 await shared.close()
             await asyncio.to_thread(state.pipeline.close)
             await asyncio.to_thread(state.auth.replay.save)

@@ -36,7 +36,8 @@ carry the neighbour, with ``revision`` counting up.
 Shared (:meth:`FramePipeline.receive`): what other edges take is decoded into the store as a
 mirrored entry, wakes the slot waits, and is fused as a neighbour; it is never answered for
 nor re-fused here, and its detections are the ones its own edge published. Every answer given
-here is published in turn.
+here is published in turn. In area fusion the edges run one pass per slot and group between
+them (:mod:`edge_server.passes`): an upload whose pass another edge holds is answered from it.
 """
 
 from __future__ import annotations
@@ -45,7 +46,7 @@ import asyncio
 import contextlib
 import logging
 import time
-from collections.abc import AsyncIterator, Callable
+from collections.abc import AsyncIterator, Callable, Coroutine
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import asynccontextmanager
 from dataclasses import dataclass
@@ -64,6 +65,7 @@ from edge_server.errors import HeaderError, SaturatedError
 from edge_server.inference import InferencePool
 from edge_server.metrics import EdgeMetrics
 from edge_server.model import EdgeModel
+from edge_server.passes import SharedPasses
 from edge_server.plausibility import Plausibility
 from edge_server.ratelimit import RateLimiter
 from edge_server.schemas import FrameResult, Mode, SkippedNeighbour
@@ -187,6 +189,13 @@ class FramePipeline:
                 lambda: [e.frame for e in store.all()],
                 self._stored_area,
             )
+        self.passes: SharedPasses | None = None
+        if self.area is not None and shared is not None:
+            self.passes = SharedPasses(shared, self.area, self.fusion.max_skew, self._others)
+
+    async def drain(self) -> None:
+        """Let the answers on their way to the other edges go out (before Redis is closed)."""
+        await asyncio.gather(*self._publishing, return_exceptions=True)
 
     def close(self) -> None:
         self._decoder.shutdown(wait=True, cancel_futures=True)
@@ -263,6 +272,8 @@ class FramePipeline:
         await self._wait_for_slot(frame)
         seconds["slot_wait"] = time.perf_counter() - start
         result: EdgeResult
+        if self.passes is not None and (elsewhere := await self.passes.elsewhere(frame)):
+            return self._answered_elsewhere(frame, upload, elsewhere, seconds)
         if self.area is not None:
             result, slot, seconds["queue"] = await self.area.answer(frame)
             # Answered in the slot's pass: its stages, shared by every upload in it; answered
@@ -277,6 +288,20 @@ class FramePipeline:
         self.metrics.recent.record(answer, len(upload.body), frame.kind)
         if self.area is None and self._set_detections(frame.vehicle_id, answer):
             self._refresh(frame.vehicle_id)  # a neighbour came while this one was queued
+        return answer
+
+    def _answered_elsewhere(
+        self, frame: WireFrame, upload: Upload, answer: FrameResult, seconds: dict[str, float]
+    ) -> FrameResult:
+        """The answer another edge's pass of the slot gave this upload (:mod:`edge_server.passes`),
+        with this request's own stages before it."""
+        seconds["total"] = time.perf_counter() - upload.started
+        mine = {stage: round(s * 1e3, 3) for stage, s in seconds.items()}
+        answer = answer.model_copy(update={"times_ms": {**answer.times_ms, **mine}})
+        self.metrics.frames.labels(answer.mode).inc()
+        self.metrics.observe_times(seconds)
+        self.metrics.recent.record(answer, len(upload.body), frame.kind)
+        self._set_detections(frame.vehicle_id, answer)
         return answer
 
     async def _take(self, upload: Upload) -> tuple[WireFrame, dict[str, float]]:
@@ -357,7 +382,12 @@ class FramePipeline:
         for frame in frames:
             mine = result.answers[frame.vehicle_id]
             answer = _result(frame, mine, mine.times or result.times)
-            self._set_detections(frame.vehicle_id, answer)
+            if not self._set_detections(frame.vehicle_id, answer) and self.passes is not None:
+                entry = self.store.get(frame.vehicle_id)  # another edge's upload: its answer
+                if entry is not None and entry.origin is not None and entry.frame is frame:
+                    self._publish(frame, answer)
+        if self.passes is not None:
+            self._background(self.passes.publish(frames))
 
     def _set_detections(
         self, vehicle_id: str, answer: FrameResult, origin: str | None = None
@@ -371,18 +401,28 @@ class FramePipeline:
         updated = self.store.set_detections(vehicle_id, answer)
         if updated and (waiting := self._updates.pop(vehicle_id, None)) is not None:
             waiting.set()
-        if updated and origin is None and self.shared is not None:
-            task = asyncio.create_task(
-                self.shared.answered(entry.frame, answer.model_dump_json().encode())
-            )
-            self._publishing.add(task)
-            task.add_done_callback(self._publishing.discard)
+        if updated and origin is None:
+            self._publish(entry.frame, answer)
         return updated
+
+    def _publish(self, frame: WireFrame, answer: FrameResult) -> None:
+        """The answer to ``frame`` for the other edges (in the background)."""
+        if self.shared is not None:
+            self._background(self.shared.answered(frame, answer.model_dump_json().encode()))
+
+    def _background(self, work: Coroutine[Any, Any, None]) -> None:
+        task = asyncio.create_task(work)
+        self._publishing.add(task)
+        task.add_done_callback(self._publishing.discard)
 
     async def receive(self, published: Published) -> None:
         """What another edge sharing the Redis took (a frame: decoded and stored as mirrored,
         the slot waits woken) or answered (the detections of a mirrored frame)."""
         vid, entry = published.vehicle_id, self.store.get(published.vehicle_id)
+        if published.kind == "pass":
+            if self.passes is not None:
+                self.passes.passed(published)
+            return
         if published.kind == "answer":
             if entry is not None and entry.frame.seq == published.seq:
                 try:
@@ -390,7 +430,11 @@ class FramePipeline:
                 except ValueError as exc:
                     log.warning("answer to %s from %s unreadable: %s", vid, published.origin, exc)
                     return
-                self._set_detections(vid, answer, origin=published.origin)
+                if entry.origin is None:  # this edge's upload, answered by another's pass
+                    if self.passes is not None:
+                        self.passes.answer(published, answer)
+                else:
+                    self._set_detections(vid, answer, origin=published.origin)
             return
         if entry is not None and entry.frame.seq >= published.seq:
             return  # this edge has as new a frame already

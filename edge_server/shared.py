@@ -24,9 +24,18 @@ read by fusion at memory speed). With ``redis_url`` set, every edge that names t
 3. **the answers.** The detections an edge answered a vehicle with are published the same
    way, and every edge that mirrors the vehicle stores them: ``GET
    /v1/vehicles/{id}/detections`` (and its long poll) answers on any replica.
+4. **one area pass per slot and group.** Before an edge runs the area pass of a capture slot
+   for a group of linked vehicles, it takes the pass's lease (:meth:`SharedState.lease`, ``SET
+   NX PX``, keyed by the slot's capture-time bin and the group's first vehicle id: the same
+   key on every edge that sees the same group). The edge that holds it runs the pass, over
+   every vehicle of the group whichever edge took its upload, and publishes every vehicle's
+   answer and then the list of frames the pass answered (:meth:`SharedState.passed`); the
+   others answer their uploads with those answers instead of a pass of their own, and run one
+   only for a frame the pass did not take or when no answer comes in time.
 
-Round trips on an upload's path: one (the script); the answer's publication follows the
-answer. Redis unreachable or slower than ``redis_timeout``: the upload is refused 503
+Round trips on an upload's path: the script and, in area fusion, the lease (once per slot and
+group on each edge, :mod:`edge_server.passes`); the answer's publication follows the answer.
+Redis unreachable or slower than ``redis_timeout``: the upload is refused 503
 ``shared_state`` with ``Retry-After`` and nothing is recorded; health stays fast (it never
 waits on Redis) and the subscription reconnects on its own. Redis's memory is bounded by its
 own ``maxmemory`` (the frame hashes expire; ``volatile-ttl`` evicts them first).
@@ -140,7 +149,7 @@ class Published:
     """One message from another edge: a frame it took (``body`` as uploaded) or the answer it
     gave (``body``: the FrameResult's JSON)."""
 
-    kind: str  # "frame" | "answer"
+    kind: str  # "frame" | "answer" | "pass" (vehicle_id: the pass's key; body: JSON [[id, seq]])
     origin: str
     vehicle_id: str
     seq: int
@@ -281,6 +290,27 @@ class SharedState:
             )
         except (RedisError, OSError) as exc:
             log.warning("answer to %s not shared: %s", frame.vehicle_id, _unavailable(exc))
+
+    async def lease(self, key: str, seconds: float) -> bool:
+        """Whether this edge now holds the pass lease ``key`` (for ``seconds``); True too when
+        Redis does not answer: without coordination every edge runs its own pass."""
+        try:
+            taken = await self._client.set(
+                f"{self._prefix}:pass:{key}", self.origin, nx=True, px=max(1, round(seconds * 1e3))
+            )
+        except (RedisError, OSError) as exc:
+            log.warning("pass %s run without a lease: %s", key, _unavailable(exc))
+            return True
+        return bool(taken)
+
+    async def passed(self, key: str, x: float, y: float, frames: list[tuple[str, int]]) -> None:
+        """Publish that the pass ``key`` (at world ``x, y``) answered ``frames`` (best effort)."""
+        head = {"kind": "pass", "origin": self.origin, "vehicle": key, "seq": 0}
+        body = json.dumps(frames).encode()
+        try:
+            await self._client.publish(self._channel(self.cells.of(x, y)), _message(head, body))
+        except (RedisError, OSError) as exc:
+            log.warning("pass %s not shared: %s", key, _unavailable(exc))
 
     async def follow(self, receive: Callable[[Published], Awaitable[None]]) -> None:
         """Until cancelled: hand ``receive`` every frame and answer another edge publishes in

@@ -271,3 +271,33 @@ async def test_neighbouring_units_fuse_across_their_border_and_hand_over(
         assert (await _post(east, fleet, "car0", 2, 1.0, x=105.0)).status_code == 200
         again = await west.post("/v1/frames", **fleet.upload("car0", 2, 1.0, x=105.0))
         assert again.status_code == 409 and again.json()["error"] == "replay"
+
+
+def _passes_run(client: httpx.AsyncClient) -> int:
+    app = client._transport.app  # type: ignore[attr-defined]
+    return sum(len(slot.jobs) for slot in app.state.edge.pipeline.area._slots)
+
+
+@pytest.mark.asyncio
+async def test_replicas_run_one_area_pass_per_slot_between_them(
+    edge: EdgeFactory, fleet: Fleet, redis_server: RedisServer
+) -> None:
+    """Area fusion: two cars of one slot upload to two replicas; one pass answers both (the
+    lease's holder runs it, the other replica answers with its result), slot after slot. In
+    the first slot neither replica knows the other car yet (nothing to wait for): two."""
+    async with _edges(edge, redis_server.url, 2, fusion="area", slot_wait=1.0) as (one, two):
+        for seq in (1, 2, 3, 4):
+            t = float(seq)
+            a, b = await asyncio.gather(
+                _post(one, fleet, "car0", seq, t), _post(two, fleet, "car1", seq, t, x=5.0)
+            )
+            assert a.status_code == b.status_code == 200, (a.text, b.text)
+            if seq == 1:
+                continue
+            # One pass: both answers carry its very stage times, and each fused the other car.
+            assert a.json()["times_ms"]["rpn"] == b.json()["times_ms"]["rpn"]
+            assert a.json()["fused"] == ["car1"] and b.json()["fused"] == ["car0"]
+        assert _passes_run(one) + _passes_run(two) <= 2 + 3
+        # The answers are each vehicle's latest detections on either replica.
+        read = await one.get("/v1/vehicles/car1/detections")
+        assert read.json()["seq"] == 4 and read.json()["world_boxes"] == b.json()["world_boxes"]
