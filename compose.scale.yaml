@@ -14,6 +14,10 @@ services:
       context: deploy/redis
     command:
       - redis-server
+      # reachable on this compose's network only (no published port): Redis's protected mode,
+      # which refuses every client but loopback when no password is set, would refuse the edges
+      - --protected-mode
+      - "no"
       - --appendonly
       - "yes"
       - --maxmemory
@@ -33,6 +37,7 @@ services:
 
   edge:
     deploy:
+      mode: replicated  # the default; podman-compose counts replicas only when it is said
       replicas: ${FCOOPER_EDGE_REPLICAS:-2}
     depends_on:
       redis:
@@ -61,13 +66,13 @@ services:
     restart: unless-stopped
 
   prometheus:
-    command: !override
+    command:  # replaces compose.yaml's (a command is never merged)
       - --config.file=/etc/prometheus/prometheus-replicas.yml  # every replica, by DNS
       - --storage.tsdb.path=/prometheus
       - --storage.tsdb.retention.time=7d
 
   link:
-    command: !override
+    command:  # replaces compose.yaml's (a command is never merged)
       - netem
       - proxy
       - --listen

@@ -14,6 +14,10 @@
 #               keeps them, and then a second run skips the build); the base image is a cache
 #               and stays (FCOOPER_SMOKE_REMOVE_BASE=1 removes it too)
 #
+# FCOOPER_SMOKE_SCALE=1 runs the scale-out stack instead (compose.yaml + compose.scale.yaml: two
+# edge replicas on Redis behind nginx; redis and balancer built from Debian's packages) and
+# also checks that each replica took frames itself and fused neighbours the other took.
+#
 # Exit: 0 passed, 1 a check failed, 2 a prerequisite is missing (the message names it).
 set -euo pipefail
 
@@ -27,6 +31,9 @@ health_timeout="${FCOOPER_SMOKE_HEALTH_TIMEOUT:-300}"
 base_image="localhost/fcooper-base:bookworm"
 edge_image="localhost/$project-edge:latest"
 prometheus_image="localhost/$project-prometheus:latest"
+redis_image="localhost/$project-redis:latest"
+balancer_image="localhost/$project-balancer:latest"
+scale="${FCOOPER_SMOKE_SCALE:-0}"
 # runc, no default ulimits (crun fails in these sandboxes); an operator's own setting wins.
 export CONTAINERS_CONF="${CONTAINERS_CONF:-$repo/deploy/podman/containers.conf}"
 
@@ -52,6 +59,11 @@ FCOOPER_PROMETHEUS_PUBLISH="$(free_port)"
 export FCOOPER_EDGE_PUBLISH FCOOPER_PROMETHEUS_PUBLISH
 services=(fleet-init edge link fleet prometheus)
 compose=("$compose_bin" --project-name "$project" --file "$repo/compose.yaml")
+if [ "$scale" = 1 ]; then
+    export FCOOPER_REDIS_IMAGE="$redis_image" FCOOPER_BALANCER_IMAGE="$balancer_image"
+    services+=(redis balancer)
+    compose+=(--file "$repo/compose.scale.yaml")
+fi
 
 timings=()
 phase_start=$SECONDS
@@ -110,6 +122,10 @@ mapfile -t pip_mounts < <("$python" "$repo/deploy/podman/pip_mounts.py" "$work/p
 # TORCH_INDEX empty: torch from the machine's pip configuration (a local CPU wheel here).
 build "$edge_image" deploy/Dockerfile . --build-arg TORCH_INDEX= "${pip_mounts[@]}"
 build "$prometheus_image" deploy/prometheus/Dockerfile.debian deploy/prometheus
+if [ "$scale" = 1 ]; then
+    build "$redis_image" deploy/redis/Dockerfile.debian deploy/redis
+    build "$balancer_image" deploy/balancer/Dockerfile.debian deploy/balancer
+fi
 phase build
 
 # 3. up (no build: the images above stand in for compose.yaml's)
@@ -130,17 +146,20 @@ if [ "$init_exit" != 0 ]; then
     echo "smoke: fleet-init exited $init_exit" >&2
     exit 1
 fi
-for service in edge link prometheus fleet; do
-    id=$(container "$service")
-    deadline=$((SECONDS + health_timeout))
-    until podman healthcheck run "$id" >/dev/null 2>&1; do
-        if [ "$(podman inspect --format '{{.State.Running}}' "$id")" != true ] ||
-            [ $SECONDS -ge $deadline ]; then
-            logs "$service"
-            echo "smoke: $service did not become healthy" >&2
-            exit 1
-        fi
-        sleep 2
+healthy=(edge link prometheus fleet)
+[ "$scale" = 1 ] && healthy=(redis edge balancer link prometheus fleet)
+for service in "${healthy[@]}"; do
+    for id in $(container "$service"); do  # every replica
+        deadline=$((SECONDS + health_timeout))
+        until podman healthcheck run "$id" >/dev/null 2>&1; do
+            if [ "$(podman inspect --format '{{.State.Running}}' "$id")" != true ] ||
+                [ $SECONDS -ge $deadline ]; then
+                podman logs --tail 30 "$id" >&2 2>&1 || true
+                echo "smoke: $service did not become healthy" >&2
+                exit 1
+            fi
+            sleep 2
+        done
     done
     echo "smoke: $service healthy after $((SECONDS - phase_start)) s"
 done
@@ -152,6 +171,25 @@ if ! "$python" "$repo/deploy/smoke_checks.py" "http://127.0.0.1:$FCOOPER_EDGE_PU
     "http://127.0.0.1:$FCOOPER_PROMETHEUS_PUBLISH" "$work/report.json" 90; then
     for service in edge fleet; do logs "$service"; done
     exit 1
+fi
+if [ "$scale" = 1 ]; then
+    # Each replica took frames itself and answered with neighbours it did not take.
+    replicas=$(container edge)
+    [ "$(echo "$replicas" | wc -l)" -ge 2 ] || { echo "smoke: fewer than 2 edge replicas" >&2; exit 1; }
+    for id in $replicas; do
+        podman exec "$id" python3 -c '
+import json, urllib.request
+get = lambda p: urllib.request.urlopen("http://127.0.0.1:8000" + p, timeout=10).read().decode()
+def total(text, name):
+    lines = [l for l in text.splitlines() if l.split("{")[0].split(" ")[0] == name]
+    return sum(float(l.rsplit(" ", 1)[1]) for l in lines)
+metrics, vehicles = get("/metrics"), json.loads(get("/v1/vehicles"))
+took = total(metrics, "fcooper_vehicle_frames_total")
+fused = total(metrics, "fcooper_neighbours_fused_total")
+print(f"smoke: replica took {took:.0f} frames, fused {fused:.0f} neighbours, sees {len(vehicles)} vehicles")
+raise SystemExit(0 if took > 0 and fused > 0 and len(vehicles) >= 2 else 1)
+' || { logs edge; echo "smoke: a replica did not share the work" >&2; exit 1; }
+    done
 fi
 phase checks
 echo "smoke: passed"

@@ -51,6 +51,7 @@ import math
 import os
 import secrets
 import socket
+import time
 from collections.abc import Awaitable, Callable
 from dataclasses import dataclass
 from typing import Any, cast
@@ -174,7 +175,17 @@ def _message(fields: dict[str, Any], body: bytes) -> bytes:
     return json.dumps(fields, separators=(",", ":")).encode() + b"\n" + body
 
 
+_WARN_EVERY_S = 10.0
+_warned = [-_WARN_EVERY_S]
+
+
 def _unavailable(exc: BaseException) -> SharedStateError:
+    """The client's 503 (the error's kind only); the log has Redis's own words, at most once
+    every :data:`_WARN_EVERY_S` seconds."""
+    now = time.monotonic()
+    if now - _warned[0] >= _WARN_EVERY_S:
+        _warned[0] = now
+        log.warning("shared state (Redis): %s: %s", type(exc).__name__, exc)
     return SharedStateError(f"the shared state (Redis) is unavailable: {type(exc).__name__}", 1.0)
 
 

@@ -41,16 +41,24 @@ def _missing() -> str | None:
     return None
 
 
-def test_the_stack_comes_up_fuses_the_fleet_and_goes_down() -> None:
+@pytest.mark.parametrize("scale", [False, True], ids=["one-edge", "replicas"])
+def test_the_stack_comes_up_fuses_the_fleet_and_goes_down(scale: bool) -> None:
+    """compose.yaml; with ``scale``, compose.scale.yaml on top: two replicas on Redis behind
+    nginx, each of which took frames itself and fused neighbours the other took."""
     if reason := _missing():
         pytest.skip(reason)
-    run = subprocess.run(["bash", str(SMOKE)], capture_output=True, text=True, timeout=1200)
+    env = {**os.environ, "FCOOPER_SMOKE_SCALE": "1" if scale else "0"}
+    run = subprocess.run(
+        ["bash", str(SMOKE)], capture_output=True, text=True, timeout=1200, env=env
+    )
     output = run.stdout + run.stderr
     if run.returncode == 2:  # a prerequisite the script itself found missing
         pytest.skip(run.stderr.strip().splitlines()[-1])
     assert run.returncode == 0, output[-6000:]
     assert "smoke: passed" in run.stdout
     assert "with neighbours fused" in run.stdout
+    if scale:
+        assert run.stdout.count("smoke: replica took") == 2, run.stdout[-3000:]
     # Nothing of the run is left: no container, volume or network of its project.
     project = "label=io.podman.compose.project=fcooper-smoke"
     for listing in (["ps", "--all"], ["volume", "ls"], ["network", "ls"]):
