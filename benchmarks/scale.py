@@ -74,14 +74,14 @@ OUT = Path(__file__).parent / "results" / "scale"
 
 
 def _calls(url: str) -> tuple[int, int]:
-    """Redis's count of scripts run (each one round trip of an edge) and of every command it
-    processed, those inside the scripts included."""
+    """Redis's count of the edges' calls (scripts and pass leases: each one round trip of an
+    edge) and of every command it processed, those inside the scripts included."""
     with Redis.from_url(url) as client:
         stats = client.info("commandstats")
-        scripts = sum(
-            int(stats.get(f"cmdstat_{c}", {}).get("calls", 0)) for c in ("evalsha", "eval")
+        calls = sum(
+            int(stats.get(f"cmdstat_{c}", {}).get("calls", 0)) for c in ("evalsha", "eval", "set")
         )
-        return scripts, int(client.info("stats")["total_commands_processed"])
+        return calls, int(client.info("stats")["total_commands_processed"])
 
 
 @contextmanager
@@ -119,8 +119,8 @@ def _step(
     seconds = max(1, args.duration - args.warmup)
     step["answers_per_s"] = sum(o.response is not None for o in measured) / seconds
     if redis_url is not None and before is not None:
-        (scripts, commands), sent = _calls(redis_url), max(1, len(uploads))
-        step["redis_scripts_per_upload"] = (scripts - before[0]) / sent
+        (calls, commands), sent = _calls(redis_url), max(1, len(uploads))
+        step["redis_calls_per_upload"] = (calls - before[0]) / sent
         step["redis_commands_per_upload"] = (commands - before[1]) / sent
     step.pop("health_ms", None)
     step.pop("health_errors", None)
@@ -160,25 +160,25 @@ def markdown(payload: dict[str, Any]) -> list[str]:
         f"percentiles), uploads within {cfg['spread_ms']} ms of each capture. `alone`: one "
         "edge, in-process store; `redis`: the same edge sharing through Redis (one script per "
         "upload); `replicas`: two edges on that Redis, one torch thread each, behind nginx. "
-        "`share` = the Redis script's round trip as the edge timed it; scripts per upload = "
-        "the scripts Redis ran per upload (each one round trip of an edge: the upload's own, "
-        "on its path, and its answer's publication, after it); commands per upload = every "
-        "command Redis processed, those inside the scripts and the subscribers' reads "
-        "included.",
+        "`share` = the Redis script's round trip as the edge timed it; calls per upload = "
+        "the edges' calls Redis served per upload (each one round trip: the upload's script, "
+        "on its path; in area fusion the pass's lease, once per slot, group and edge; the "
+        "answer's publication, after the answer); commands per upload = every command Redis "
+        "processed, those inside the scripts included.",
         "",
         "| fusion | setup | N | answers/s | errors | client p50 | p99 | share p50 | p99 | "
-        "Redis scripts per upload | commands per upload |",
+        "Redis calls per upload | commands per upload |",
         "|---|---|---:|---:|---|---:|---:|---:|---:|---:|---:|",
     ]
     for s in steps:
         share = s["stages_ms"].get("share", {})
         errors = ", ".join(f"{k}: {v}" for k, v in s["errors"].items()) or "0"
-        scripts, commands = (s.get(f"redis_{k}_per_upload") for k in ("scripts", "commands"))
+        calls, commands = (s.get(f"redis_{k}_per_upload") for k in ("calls", "commands"))
         lines.append(
             f"| {s['fusion']} | {s['setup']} | {s['vehicles']} | {s['answers_per_s']:.1f} | "
             f"{errors} | {_ms(s['client_ms']['p50'])} | {_ms(s['client_ms']['p99'])} | "
             f"{_ms(share.get('p50'))} | {_ms(share.get('p99'))} | "
-            f"{'-' if scripts is None else f'{scripts:.2f}'} | "
+            f"{'-' if calls is None else f'{calls:.2f}'} | "
             f"{'-' if commands is None else f'{commands:.1f}'} |"
         )
     d = payload["district"]
@@ -187,7 +187,8 @@ def markdown(payload: dict[str, Any]) -> list[str]:
         "## A district, on paper",
         "",
         f"Per edge box: {d['per_box'] or 'none'} vehicles answered at 1 Hz (p99 < 1 s, no "
-        "errors; the best setup above, this box); per 6 Mbit/s DSRC channel: "
+        "errors; the largest N tried above that one setup of this box sustained, so a lower "
+        "bound: load.md finds where one edge saturates); per 6 Mbit/s DSRC channel: "
         f"{d['per_channel'] or 'unknown'} vehicles sending `{d['payload']}` at 1 Hz "
         "(benchmarks/results/link.md). A roadside unit has one such channel for its uploads.",
         "",
@@ -211,14 +212,15 @@ def targets(steps: list[dict[str, Any]]) -> list[dict[str, str]]:
         )
 
     out = []
-    scripts = [s["redis_scripts_per_upload"] for s in steps if "redis_scripts_per_upload" in s]
-    if scripts:
-        worst = max(scripts)
+    calls = [s["redis_calls_per_upload"] for s in steps if "redis_calls_per_upload" in s]
+    if calls:
+        worst = max(calls)
         out.append(
             {
-                "what": "<= 3 Redis round trips per upload (scripts per upload, worst step)",
-                "measured": f"{worst:.2f} (one on the upload's path: replay, rate, store, "
-                "publish; one after its answer: the answer's publication)",
+                "what": "<= 3 Redis round trips per upload (calls per upload, worst step)",
+                "measured": f"{worst:.2f} (on the upload's path: the script, and in area "
+                "fusion the pass's lease once per slot, group and edge; after it: the answer's "
+                "publication)",
                 "verdict": "met" if worst <= 3 else "missed",
             }
         )

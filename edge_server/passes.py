@@ -11,7 +11,10 @@ all of it. With it, the edges agree on who runs it by a lease in Redis
 - the group's first vehicle id (the linked vehicles of :meth:`AreaSlots.expected`; after the
   slot wait every edge sees the same group).
 
-The holder runs the pass as a lone edge would, publishes every vehicle's answer and then the
+One lease call per key and edge: the uploads of a key that come while it is asked await the
+same answer, and all resume in one turn of the event loop, so that they still join one pass
+(an await of its own between the slot wait and the pass would let the pass start without
+them). The holder runs the pass as a lone edge would, publishes every vehicle's answer and then the
 frames it answered (a *pass* message). Another edge's upload of the same key waits for its
 answer; it runs a pass of its own (taking the lease to be free is not needed: its pass is
 its own) when the pass message shows the pass did not take its frame, or when nothing comes
@@ -58,7 +61,8 @@ class SharedPasses:
         self._area = area
         self._bin = 2 * max_skew if max_skew > 0 else 1e-3
         self._others = others
-        self._held: OrderedDict[str, bool] = OrderedDict()  # key -> this edge holds its lease
+        # key -> whether this edge holds its lease (a future while Redis is asked)
+        self._held: OrderedDict[str, asyncio.Future[bool]] = OrderedDict()
         self._done: OrderedDict[str, set[tuple[str, int]]] = OrderedDict()  # pass messages
         self._waiting: dict[tuple[str, int], tuple[str, asyncio.Future[FrameResult | None]]] = {}
 
@@ -71,10 +75,11 @@ class SharedPasses:
         this edge is to run the pass (it holds the lease, the other pass did not take the
         frame, or no answer came in time)."""
         key = self.key(frame)
-        held = self._held.get(key)
-        if held is None:
-            held = await self._shared.lease(key, LEASE_S)
-            _keep(self._held, key, held)
+        lease = self._held.get(key)
+        if lease is None:  # one lease call per key: the uploads of the key share its outcome
+            lease = asyncio.ensure_future(self._shared.lease(key, LEASE_S))
+            _keep(self._held, key, lease)
+        held = await asyncio.shield(lease)
         if held:
             return None
         me = (frame.vehicle_id, frame.seq)

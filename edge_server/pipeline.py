@@ -178,6 +178,7 @@ class FramePipeline:
         self.in_flight = 0
         self._updates: dict[str, asyncio.Event] = {}  # readers waiting for new detections
         self._publishing: set[asyncio.Task[None]] = set()  # answers on their way to Redis
+        self._mirroring: dict[str, asyncio.Task[None]] = {}  # per vehicle, its latest message
         self.area: AreaSlots | None = None
         if settings.fusion == "area":
             self.area = AreaSlots(
@@ -417,12 +418,27 @@ class FramePipeline:
 
     async def receive(self, published: Published) -> None:
         """What another edge sharing the Redis took (a frame: decoded and stored as mirrored,
-        the slot waits woken) or answered (the detections of a mirrored frame)."""
-        vid, entry = published.vehicle_id, self.store.get(published.vehicle_id)
+        the slot waits woken), answered (the detections of a mirrored frame) or passed (a pass
+        message). In order per vehicle, vehicles side by side: one frame's decode does not
+        hold up the next vehicle's, so a slot's mirrored frames arrive within its slot wait."""
         if published.kind == "pass":
             if self.passes is not None:
                 self.passes.passed(published)
             return
+        vid = published.vehicle_id
+        task = asyncio.create_task(self._mirror(published, self._mirroring.get(vid)))
+        self._mirroring[vid] = task
+
+        def done(finished: asyncio.Task[None]) -> None:
+            if self._mirroring.get(vid) is finished:
+                del self._mirroring[vid]
+
+        task.add_done_callback(done)
+
+    async def _mirror(self, published: Published, before: asyncio.Task[None] | None) -> None:
+        if before is not None:  # the vehicle's earlier message first
+            await asyncio.wait([before])
+        vid, entry = published.vehicle_id, self.store.get(published.vehicle_id)
         if published.kind == "answer":
             if entry is not None and entry.frame.seq == published.seq:
                 try:

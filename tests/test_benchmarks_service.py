@@ -132,6 +132,6 @@ def test_scale(tmp_path: Path) -> None:
         assert _percentiles(step["client_ms"])
         # Only the edges on Redis time the shared script, and Redis counts its calls.
         assert ("share" in step["stages_ms"]) == (setup != "alone")
-        assert ("redis_scripts_per_upload" in step) == (setup != "alone")
-    assert steps["redis"]["redis_scripts_per_upload"] >= 1  # the upload's own, at least
+        assert ("redis_calls_per_upload" in step) == (setup != "alone")
+    assert steps["redis"]["redis_calls_per_upload"] >= 1  # the upload's own, at least
     assert out["district"]["rows"] and {t["verdict"] for t in out["targets"]} <= {"met", "missed"}
