@@ -1,12 +1,19 @@
 """Suite-wide settings, and the one way tests start a real edge server.
 
 Tests use one torch thread: the models they run are small, and on a 2-core machine shared with
-the subprocesses some tests start, OpenMP's spinning threads made steps 10-20x slower.
+the subprocesses some tests start, OpenMP's spinning threads made steps 10-20x slower. NumPy's
+OpenBLAS runs on one thread too (set before NumPy loads; the processes the tests start inherit
+it): once in a clean-clone run its thread pool never finished a (128k x 3) @ (3 x 3) product of
+the simulator's ray directions, the main thread spinning in ``exec_blas`` for minutes (in
+tests/fcooper/sim/test_sim_simulate.py, after the in-process edges of earlier tests had run
+BLAS from their worker threads).
 """
 
 from __future__ import annotations
 
 import os
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # before NumPy is imported: see above
 import re
 import shutil
 import signal
