@@ -176,19 +176,16 @@ if [ "$scale" = 1 ]; then
     # Each replica took frames itself and answered with neighbours it did not take.
     replicas=$(container edge)
     [ "$(echo "$replicas" | wc -l)" -ge 2 ] || { echo "smoke: fewer than 2 edge replicas" >&2; exit 1; }
+    fetch() {  # CONTAINER PATH: what the replica answers at PATH, asked inside its container
+        podman exec "$1" python3 -c "import sys, urllib.request as u; \
+sys.stdout.write(u.urlopen('http://127.0.0.1:8000$2', timeout=10).read().decode())"
+    }
     for id in $replicas; do
-        podman exec "$id" python3 -c '
-import json, urllib.request
-get = lambda p: urllib.request.urlopen("http://127.0.0.1:8000" + p, timeout=10).read().decode()
-def total(text, name):
-    lines = [l for l in text.splitlines() if l.split("{")[0].split(" ")[0] == name]
-    return sum(float(l.rsplit(" ", 1)[1]) for l in lines)
-metrics, vehicles = get("/metrics"), json.loads(get("/v1/vehicles"))
-took = total(metrics, "fcooper_vehicle_frames_total")
-fused = total(metrics, "fcooper_neighbours_fused_total")
-print(f"smoke: replica took {took:.0f} frames, fused {fused:.0f} neighbours, sees {len(vehicles)} vehicles")
-raise SystemExit(0 if took > 0 and fused > 0 and len(vehicles) >= 2 else 1)
-' || { logs edge; echo "smoke: a replica did not share the work" >&2; exit 1; }
+        fetch "$id" /metrics >"$work/replica.metrics" &&
+            fetch "$id" /v1/vehicles >"$work/replica.json" &&
+            "$python" "$repo/deploy/smoke_checks.py" --replica "$work/replica.metrics" \
+                "$work/replica.json" ||
+            { logs edge; echo "smoke: a replica did not share the work" >&2; exit 1; }
     done
 fi
 phase checks

@@ -1,6 +1,7 @@
 """deploy/smoke.sh's checks on a running stack (standard library only: any python3 runs it).
 
     python3 deploy/smoke_checks.py EDGE_URL PROMETHEUS_URL REPORT_JSON [RETRY_SECONDS]
+    python3 deploy/smoke_checks.py --replica METRICS_FILE VEHICLES_JSON
 
 - the edge's ``/v1/vehicles`` lists every car of the fleet's report;
 - the edge's ``/metrics``: neighbours were fused (``fcooper_neighbours_fused_total`` > 0) and
@@ -8,6 +9,10 @@
 - the fleet's report: frames answered with neighbours fused in, detections alone versus fused;
 - Prometheus (its HTTP API) holds an ``fcooper_`` series that moved: ``fcooper_frames_total``
   increased over the samples it scraped.
+
+With ``--replica`` (the scale-out stack, one edge replica's ``/metrics`` and ``/v1/vehicles``
+as saved by smoke.sh): the replica took frames itself (``fcooper_vehicle_frames_total``),
+fused neighbours and sees more than one vehicle (those the other replica took, mirrored).
 
 Prints what it found; exits 1 naming the first check that failed.
 """
@@ -87,7 +92,25 @@ def check(edge: str, prometheus: str, report: dict[str, Any]) -> list[str]:
     return failures
 
 
+def check_replica(metrics: str, vehicles: list[Any]) -> list[str]:
+    took = metric_sum(metrics, "fcooper_vehicle_frames_total")
+    fused = metric_sum(metrics, "fcooper_neighbours_fused_total")
+    print(
+        f"smoke: replica took {took:.0f} frames, fused {fused:.0f} neighbours, "
+        f"sees {len(vehicles)} vehicles"
+    )
+    if took > 0 and fused > 0 and len(vehicles) >= 2:
+        return []
+    return [f"the replica took {took:.0f} frames, fused {fused:.0f}, sees {len(vehicles)}"]
+
+
 def main() -> None:
+    if sys.argv[1:2] == ["--replica"]:
+        with open(sys.argv[2]) as m, open(sys.argv[3]) as v:
+            failures = check_replica(m.read(), json.load(v))
+        for failure in failures:
+            print(f"FAILED: {failure}", file=sys.stderr)
+        sys.exit(1 if failures else 0)
     edge, prometheus, report_path = sys.argv[1:4]
     with open(report_path) as f:
         report = json.load(f)

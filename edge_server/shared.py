@@ -175,18 +175,7 @@ def _message(fields: dict[str, Any], body: bytes) -> bytes:
     return json.dumps(fields, separators=(",", ":")).encode() + b"\n" + body
 
 
-_WARN_EVERY_S = 10.0
-_warned = [-_WARN_EVERY_S]
-
-
-def _unavailable(exc: BaseException) -> SharedStateError:
-    """The client's 503 (the error's kind only); the log has Redis's own words, at most once
-    every :data:`_WARN_EVERY_S` seconds."""
-    now = time.monotonic()
-    if now - _warned[0] >= _WARN_EVERY_S:
-        _warned[0] = now
-        log.warning("shared state (Redis): %s: %s", type(exc).__name__, exc)
-    return SharedStateError(f"the shared state (Redis) is unavailable: {type(exc).__name__}", 1.0)
+_WARN_EVERY_S = 10.0  # Redis away: one warning per this many seconds, not one per request
 
 
 class SharedState:
@@ -213,6 +202,18 @@ class SharedState:
         self._take = client.register_script(_TAKE)
         self._answer = client.register_script(_ANSWER)
         self.connected = False  # the subscription is up (readiness, never a round trip)
+        self._warned = -_WARN_EVERY_S
+
+    def _failed(self, what: str, exc: BaseException) -> SharedStateError:
+        """A Redis call failed: ``what`` it cost and Redis's own words in the log (at most one
+        warning every :data:`_WARN_EVERY_S` seconds); the client's 503, naming only the
+        error's kind."""
+        now = time.monotonic()
+        if now - self._warned >= _WARN_EVERY_S:
+            self._warned = now
+            log.warning("shared state (Redis): %s: %s: %s", what, type(exc).__name__, exc)
+        kind = type(exc).__name__
+        return SharedStateError(f"the shared state (Redis) is unavailable: {kind}", 1.0)
 
     @classmethod
     def connect(cls, url: str, timeout: float, **kwargs: Any) -> SharedState:
@@ -263,7 +264,7 @@ class SharedState:
         try:
             verdict, value = await self._take(keys=self._keys(claim.vehicle_id), args=args)
         except (RedisError, OSError) as exc:
-            raise _unavailable(exc) from None
+            raise self._failed(f"frame of {claim.vehicle_id} refused", exc) from None
         verdict, value = verdict.decode(), value.decode()
         if verdict == "seq":
             raise ReplayError(
@@ -300,7 +301,7 @@ class SharedState:
                 args=[str(frame.seq), self._channel(cell), _message(head, answer_json)],
             )
         except (RedisError, OSError) as exc:
-            log.warning("answer to %s not shared: %s", frame.vehicle_id, _unavailable(exc))
+            self._failed(f"answer to {frame.vehicle_id} not shared", exc)
 
     async def lease(self, key: str, seconds: float) -> bool:
         """Whether this edge now holds the pass lease ``key`` (for ``seconds``); True too when
@@ -310,7 +311,7 @@ class SharedState:
                 f"{self._prefix}:pass:{key}", self.origin, nx=True, px=max(1, round(seconds * 1e3))
             )
         except (RedisError, OSError) as exc:
-            log.warning("pass %s run without a lease: %s", key, _unavailable(exc))
+            self._failed(f"pass {key} run without a lease", exc)
             return True
         return bool(taken)
 
@@ -321,7 +322,7 @@ class SharedState:
         try:
             await self._client.publish(self._channel(self.cells.of(x, y)), _message(head, body))
         except (RedisError, OSError) as exc:
-            log.warning("pass %s not shared: %s", key, _unavailable(exc))
+            self._failed(f"pass {key} not shared", exc)
 
     async def follow(self, receive: Callable[[Published], Awaitable[None]]) -> None:
         """Until cancelled: hand ``receive`` every frame and answer another edge publishes in
@@ -347,7 +348,7 @@ class SharedState:
                         await self._hand(cast(bytes, got["data"]), receive)
             except (RedisError, OSError) as exc:
                 if self.connected:
-                    log.warning("shared state lost (%s); reconnecting", _unavailable(exc))
+                    self._failed("subscription lost, reconnecting", exc)
                 self.connected = False
                 await asyncio.sleep(delay)
                 delay = min(2 * delay, 2.0)

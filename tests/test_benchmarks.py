@@ -35,10 +35,12 @@ def _lowest_priority() -> None:
     os.nice(19)
 
 
-def _script(name: str, *args: str, cwd: Path = ROOT) -> subprocess.CompletedProcess[str]:
-    env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(ROOT)}
+def _run(
+    command: list[str], env: dict[str, str], cwd: Path = ROOT
+) -> subprocess.CompletedProcess[str]:
+    """``command`` at the lowest priority, its output captured, 15 min at most."""
     return subprocess.run(
-        [sys.executable, str(ROOT / "benchmarks" / f"{name}.py"), *args],
+        command,
         capture_output=True,
         text=True,
         check=False,
@@ -47,6 +49,11 @@ def _script(name: str, *args: str, cwd: Path = ROOT) -> subprocess.CompletedProc
         timeout=900,
         preexec_fn=_lowest_priority,
     )
+
+
+def _script(name: str, *args: str, cwd: Path = ROOT) -> subprocess.CompletedProcess[str]:
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(ROOT)}
+    return _run([sys.executable, str(ROOT / "benchmarks" / f"{name}.py"), *args], env, cwd)
 
 
 def _checked(name: str, out: Path, result: subprocess.CompletedProcess[str]) -> dict[str, Any]:
@@ -67,18 +74,7 @@ def _recipe(out: Path) -> tuple[subprocess.CompletedProcess[str], ...]:
            "OUT": str(out), "PYTHON": sys.executable,
            "WEIGHTS_OUT": str(out / "ship" / "model.pt")}  # fmt: skip
     command = ["bash", str(ROOT / "benchmarks" / "train_lite.sh")]
-    return tuple(
-        subprocess.run(
-            command,
-            capture_output=True,
-            text=True,
-            check=False,
-            env=env,
-            timeout=900,
-            preexec_fn=_lowest_priority,
-        )
-        for _ in range(2)
-    )
+    return tuple(_run(command, env) for _ in range(2))
 
 
 #: The runs each test checks (the ``runs`` fixture starts only those of the selected tests).

@@ -18,6 +18,7 @@ from pathlib import Path
 import httpx
 import pytest
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
+from prometheus_client.parser import text_string_to_metric_families
 from redis import Redis
 
 from fcooper.lab.services import RedisServer, ServiceMissingError, nginx
@@ -117,8 +118,12 @@ def test_a_replica_killed_mid_run_loses_no_accepted_frame(
 
 def _frames_taken(metrics: str) -> int:
     """The frames this replica took itself (fcooper_vehicle_frames_total, every series)."""
-    return sum(
-        int(float(line.rsplit(" ", 1)[1]))
-        for line in metrics.splitlines()
-        if line.startswith("fcooper_vehicle_frames_total{")
+    return round(
+        sum(
+            sample.value
+            for family in text_string_to_metric_families(metrics)
+            if family.name == "fcooper_vehicle_frames"
+            for sample in family.samples
+            if sample.name == "fcooper_vehicle_frames_total"
+        )
     )
