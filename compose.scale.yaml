@@ -12,6 +12,10 @@ services:
     image: ${FCOOPER_REDIS_IMAGE:-fcooper-redis:latest}
     build:
       context: deploy/redis
+      dockerfile: ${FCOOPER_REDIS_DOCKERFILE:-Dockerfile}  # Dockerfile.debian: no registry
+      network: ${FCOOPER_BUILD_NETWORK:-default}
+      args:
+        BASE: ${FCOOPER_BASE_IMAGE:-python:3.11-slim-bookworm}
     command:
       - redis-server
       # reachable on this compose's network only (no published port): Redis's protected mode,
@@ -52,6 +56,10 @@ services:
     image: ${FCOOPER_BALANCER_IMAGE:-fcooper-balancer:latest}
     build:
       context: deploy/balancer
+      dockerfile: ${FCOOPER_BALANCER_DOCKERFILE:-Dockerfile}  # Dockerfile.debian: no registry
+      network: ${FCOOPER_BUILD_NETWORK:-default}
+      args:
+        BASE: ${FCOOPER_BASE_IMAGE:-python:3.11-slim-bookworm}
     depends_on:
       edge:
         condition: service_healthy

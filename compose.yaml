@@ -13,8 +13,14 @@ name: fcooper
 
 x-fcooper-image: &fcooper-image
   # One image runs the edge, the link, the fleet and its init (one Python package). The edge
-  # service builds it; compose does not try to pull an image that another service builds.
+  # service builds it.
   image: ${FCOOPER_IMAGE:-fcooper-edge:latest}
+
+x-fcooper-built: &fcooper-built
+  # The services that run that image without building it: never pulled (Docker Compose would
+  # try a registry first, and print its refusal, before the edge's build makes the image).
+  <<: *fcooper-image
+  pull_policy: never
 
 x-python-healthcheck: &python-healthcheck
   interval: 10s
@@ -23,7 +29,7 @@ x-python-healthcheck: &python-healthcheck
 
 services:
   fleet-init:
-    <<: *fcooper-image
+    <<: *fcooper-built
     command: ["/opt/fcooper/bin/init.sh"]
     environment:
       FCOOPER_FLEET_SCENARIO: ${FCOOPER_FLEET_SCENARIO:-multi-lane}
@@ -42,6 +48,11 @@ services:
     build:
       context: .
       dockerfile: deploy/Dockerfile
+      network: ${FCOOPER_BUILD_NETWORK:-default}  # host: a build that reads deploy/pip_sources.py
+      args:
+        BASE: ${FCOOPER_BASE_IMAGE:-python:3.11-slim-bookworm}
+        TORCH_INDEX: ${FCOOPER_TORCH_INDEX-https://download.pytorch.org/whl/cpu}  # empty: pip's own
+        PIP_SOURCES: ${FCOOPER_PIP_SOURCES:-}
     depends_on:
       fleet-init:
         condition: service_completed_successfully
@@ -71,7 +82,7 @@ services:
     restart: unless-stopped
 
   link:
-    <<: *fcooper-image
+    <<: *fcooper-built
     command:
       - netem
       - proxy
@@ -95,7 +106,7 @@ services:
     restart: unless-stopped
 
   fleet:
-    <<: *fcooper-image
+    <<: *fcooper-built
     command: ["/opt/fcooper/bin/run.sh"]
     depends_on:
       fleet-init:
@@ -121,6 +132,10 @@ services:
     image: ${FCOOPER_PROMETHEUS_IMAGE:-fcooper-prometheus:latest}
     build:
       context: deploy/prometheus
+      dockerfile: ${FCOOPER_PROMETHEUS_DOCKERFILE:-Dockerfile}  # Dockerfile.debian: no registry
+      network: ${FCOOPER_BUILD_NETWORK:-default}
+      args:
+        BASE: ${FCOOPER_BASE_IMAGE:-python:3.11-slim-bookworm}
     command:
       - --config.file=/etc/prometheus/prometheus.yml
       - --storage.tsdb.path=/prometheus

@@ -4,11 +4,13 @@
 # (docs/edge.md). Build from the repository root:
 #
 #   docker build -f deploy/Dockerfile -t fcooper-edge .
-#   podman build --build-arg BASE=localhost/fcooper-base:bookworm --build-arg TORCH_INDEX= ...
+#   docker build --network host --build-arg BASE=localhost/fcooper-base:bookworm \
+#       --build-arg TORCH_INDEX= --build-arg PIP_SOURCES=http://127.0.0.1:3141 ...   # no registry
 #
 # BASE must provide python3 (>= 3.10) with its venv module: the slim Python image does, and so
 # does the local debootstrap base of deploy/base.sh (python3, python3-venv). TORCH_INDEX empty:
-# torch from pip's own configuration (deploy/smoke.sh mounts the machine's, local wheels included).
+# torch from pip's own configuration. PIP_SOURCES: the machine's pip configuration served on
+# loopback by deploy/pip_sources.py (index, local wheels, CA bundle), used for this build only.
 ARG BASE=python:3.11-slim-bookworm
 FROM ${BASE}
 
@@ -23,6 +25,16 @@ ENV PYTHONDONTWRITEBYTECODE=1 \
     PATH=/opt/fcooper/venv/bin:$PATH
 
 RUN python3 -m venv /opt/fcooper/venv
+
+# The machine's pip configuration, where one is served (deploy/pip_sources.py), for the build's
+# pip only: an ARG is in every RUN's environment but not in the image; the files go below.
+ARG PIP_SOURCES=
+RUN if [ -n "$PIP_SOURCES" ]; then \
+        mkdir -p /etc/fcooper-pip && python3 -c "import sys, urllib.request as u; \
+[u.urlretrieve(sys.argv[1] + '/' + n, '/etc/fcooper-pip/' + n) for n in ('pip.conf', 'ca.pem')]" \
+            "$PIP_SOURCES"; \
+    fi
+ARG PIP_CONFIG_FILE=/etc/fcooper-pip/pip.conf
 
 # torch first and on its own layer: from PyTorch's CPU index, since PyPI's default build pulls
 # GBs of CUDA libraries a CPU edge never loads.
@@ -49,7 +61,7 @@ COPY netem ./netem
 RUN pip install --no-deps . \
     && python3 -c "from fcooper.model.weights import SHIPPED_WEIGHTS as w; \
 assert w.is_file() and w.stat().st_size > 100_000, f'no shipped weights at {w}'" \
-    && rm -rf /opt/fcooper/src
+    && rm -rf /opt/fcooper/src /etc/fcooper-pip
 
 COPY deploy/fleet/ /opt/fcooper/bin/
 

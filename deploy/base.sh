@@ -1,12 +1,16 @@
 #!/usr/bin/env bash
-# Build (once) a local Debian bookworm base image for podman where no registry can be reached:
-# debootstrap --variant=minbase from the machine's apt mirror, then `podman import`. Cached twice:
-# the image stays in podman's storage, and the root filesystem's tarball under
-# $FCOOPER_DEPLOY_CACHE, so a second run (or a reset storage) costs seconds, not a minute.
+# Build (once) a local Debian bookworm base image where no registry can be reached:
+# debootstrap --variant=minbase from the machine's apt mirror, then `podman import` (or
+# `docker import`). Cached twice: the image stays in the engine's storage, and the root
+# filesystem's tarball under $FCOOPER_DEPLOY_CACHE, so a second run (another engine, or a reset
+# storage) costs seconds, not a minute.
 #
-#   deploy/base.sh [IMAGE]        prints the image name (default localhost/fcooper-base:bookworm)
+#   deploy/base.sh [podman|docker] [IMAGE]   prints the image name (default podman,
+#                                            localhost/fcooper-base:bookworm)
 set -euo pipefail
 
+engine=podman
+case "${1:-}" in podman | docker) engine=$1 && shift ;; esac
 image="${1:-localhost/fcooper-base:bookworm}"
 cache="${FCOOPER_DEPLOY_CACHE:-${XDG_CACHE_HOME:-$HOME/.cache}/fcooper-deploy}"
 tarball="$cache/base-bookworm.tar"
@@ -22,7 +26,7 @@ apt_mirror() {
     echo "${uri:-http://deb.debian.org/debian}"
 }
 
-if podman image exists "$image"; then
+if "$engine" image inspect "$image" >/dev/null 2>&1; then
     echo "$image"
     exit 0
 fi
@@ -42,5 +46,5 @@ if [ ! -s "$tarball" ]; then
     mv "$tarball.part" "$tarball"
 fi
 
-podman import --quiet --change 'CMD ["/bin/bash"]' "$tarball" "$image" >/dev/null
+"$engine" import --change 'CMD ["/bin/bash"]' "$tarball" "$image" >/dev/null
 echo "$image"

@@ -23,7 +23,7 @@ from typing import Annotated, Any
 import typer
 from pydantic import ValidationError
 
-from edge_server.settings import EdgeSettings
+from edge_server.settings import EdgeSettings, load_settings
 from fcooper.cli import version_option
 from fcooper.errors import FCooperError
 
@@ -81,9 +81,10 @@ def _option(name: str) -> inspect.Parameter:
     )
 
 
-def serve(**options: Any) -> None:
-    """Serve the edge with uvicorn (options override the FCOOPER_EDGE_* environment)."""
-    settings = EdgeSettings(**{k: v for k, v in options.items() if v is not None})
+def serve(config: Path | None = None, **options: Any) -> None:
+    """Serve the edge with uvicorn (options override the FCOOPER_EDGE_* environment, which
+    overrides the --config file)."""
+    settings = load_settings(config, **options)
     # Only now torch and the app: a bad option is refused in a fraction of a second.
     import uvicorn
 
@@ -125,7 +126,23 @@ def _open_files(connections: int) -> None:
         resource.setrlimit(resource.RLIMIT_NOFILE, (want, hard))
 
 
-_params = [_option(name) for name in EdgeSettings.model_fields]
+_CONFIG = inspect.Parameter(
+    "config",
+    inspect.Parameter.KEYWORD_ONLY,
+    default=None,
+    annotation=Annotated[
+        Path | None,
+        typer.Option(
+            envvar="FCOOPER_EDGE_CONFIG",
+            help="A TOML file of settings (keys: the options' names with underscores, "
+            "slot_wait = 0.3); the environment and the options override it (env "
+            "FCOOPER_EDGE_CONFIG; default none).",
+            metavar="PATH",
+            show_envvar=False,
+        ),
+    ],
+)
+_params = [_CONFIG, *(_option(name) for name in EdgeSettings.model_fields)]
 serve.__signature__ = inspect.Signature(_params)  # type: ignore[attr-defined]
 serve.__annotations__ = {p.name: p.annotation for p in _params} | {"return": None}
 app.command()(serve)

@@ -1,8 +1,10 @@
-"""The edge's configuration: environment (``FCOOPER_EDGE_*``) and ``edge-server serve`` options.
+"""The edge's configuration: a TOML file, the environment (``FCOOPER_EDGE_*``) and
+``edge-server serve`` options, in rising precedence (docs/edge.md, "Settings").
 
 pydantic-settings at the process edge only (STYLE.md habit 2): everything below receives a
-validated, frozen :class:`EdgeSettings`. :func:`get_settings` reads the environment once;
-tests build their own ``EdgeSettings(...)`` and hand it to :func:`edge_server.app.create_app`.
+validated, frozen :class:`EdgeSettings`. :func:`load_settings` reads all three (the serve
+command); :func:`get_settings` reads the environment once; tests build their own
+``EdgeSettings(...)`` and hand it to :func:`edge_server.app.create_app`.
 
 List settings (``kinds``, ``compressions``, ``dtypes``) are comma-separated in the environment
 and on the command line (``FCOOPER_EDGE_KINDS=voxel,spatial``); ``pose_gate`` is ``"M,DEG"``.
@@ -13,7 +15,10 @@ this model could ever send.
 
 from __future__ import annotations
 
+import os
+import sys
 from collections.abc import Callable
+from contextvars import ContextVar
 from functools import lru_cache
 from ipaddress import IPv4Network, IPv6Network
 from pathlib import Path
@@ -24,12 +29,29 @@ from pydantic import (
     PositiveFloat,
     PositiveInt,
     SecretStr,
+    ValidationError,
     field_validator,
     model_validator,
 )
-from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
+from pydantic_settings import (
+    BaseSettings,
+    InitSettingsSource,
+    NoDecode,
+    PydanticBaseSettingsSource,
+    SettingsConfigDict,
+)
 
-__all__ = ["EdgeSettings", "get_settings"]
+from fcooper.errors import ConfigError
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover - Python 3.10
+    import tomli as tomllib
+
+__all__ = ["EdgeSettings", "get_settings", "load_settings"]
+
+#: What :func:`load_settings` read from its TOML file, for the settings built inside it.
+_FILE_VALUES: ContextVar[dict[str, Any] | None] = ContextVar("edge_file_values", default=None)
 
 # The wire's vocabularies (fcooper.codec KINDS, COMPRESSIONS, DTYPES), repeated here so that
 # reading settings (``edge-server --help``) does not import torch; a test pins them equal.
@@ -58,6 +80,19 @@ class EdgeSettings(BaseSettings):
     """Every knob of one edge server; units are metres, seconds and bytes."""
 
     model_config = SettingsConfigDict(env_prefix="FCOOPER_EDGE_", frozen=True, extra="forbid")
+
+    @classmethod
+    def settings_customise_sources(
+        cls,
+        settings_cls: type[BaseSettings],
+        init_settings: PydanticBaseSettingsSource,
+        env_settings: PydanticBaseSettingsSource,
+        dotenv_settings: PydanticBaseSettingsSource,
+        file_secret_settings: PydanticBaseSettingsSource,
+    ) -> tuple[PydanticBaseSettingsSource, ...]:
+        """Arguments (options), then the environment, then the TOML file's values, if any."""
+        from_file = InitSettingsSource(settings_cls, _FILE_VALUES.get() or {})
+        return (init_settings, env_settings, from_file)
 
     host: str = Field(default="127.0.0.1", description="Address uvicorn binds.")
     port: int = Field(default=8000, ge=0, le=65535, description="TCP port (0: any free one).")
@@ -256,3 +291,38 @@ class EdgeSettings(BaseSettings):
 def get_settings() -> EdgeSettings:
     """The settings from the environment, read once per process."""
     return EdgeSettings()
+
+
+def load_settings(config: Path | None = None, **options: Any) -> EdgeSettings:
+    """The settings of ``edge-server serve``: ``options`` (the command line's, None = not
+    given) over the ``FCOOPER_EDGE_*`` environment over the TOML file ``config`` (keys are
+    the field names, ``slot_wait = 0.3``; lists as TOML arrays or comma-separated strings) over
+    the defaults. A file that cannot be read or parsed, a key that is no setting, or a bad value
+    that came from the file raises :class:`~fcooper.errors.ConfigError` naming the file."""
+    given = {k: v for k, v in options.items() if v is not None}
+    if config is None:
+        return EdgeSettings(**given)
+    try:
+        values = tomllib.loads(config.read_text())
+    except (OSError, UnicodeDecodeError) as error:
+        raise ConfigError(f"{config}: cannot be read ({error})") from None
+    except tomllib.TOMLDecodeError as error:
+        raise ConfigError(f"{config}: not TOML ({error})") from None
+    unknown = sorted(set(values) - set(EdgeSettings.model_fields))
+    if unknown:
+        raise ConfigError(
+            f"{config}: {unknown[0]!r} is no edge setting (`edge-server serve --help` lists them)"
+        )
+    token = _FILE_VALUES.set(values)
+    try:
+        return EdgeSettings(**given)
+    except ValidationError as error:
+        first = error.errors()[0]
+        name = str(first["loc"][0]) if first["loc"] else ""
+        from_file = name in values and name not in given
+        if from_file and f"FCOOPER_EDGE_{name.upper()}" not in os.environ:
+            message = first["msg"].removeprefix("Value error, ")
+            raise ConfigError(f"{config}: {name}: {message}") from None
+        raise
+    finally:
+        _FILE_VALUES.reset(token)

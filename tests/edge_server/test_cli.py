@@ -37,6 +37,7 @@ def test_enroll(tmp_path: Path) -> None:
         (["serve"], ["keys_dir is required"]),
         (["serve", "--allow-unsigned", "--max-skew", "-1"], ["--max-skew", "greater than"]),
         (["serve", "--allow-unsigned", "--kinds", "lidar"], ["kinds"]),
+        (["serve", "--config", "/nowhere/edge.toml"], ["/nowhere/edge.toml", "cannot be read"]),
     ],
 )
 def test_failures_are_one_line_and_exit_1(args: list[str], words: list[str]) -> None:
