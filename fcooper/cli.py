@@ -24,7 +24,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 from rich.text import Text
 
-from fcooper.errors import ConfigError, FCooperError
+from fcooper.errors import ConfigError, FCooperError, FrameError
 from fcooper.heap import retain_freed_memory
 
 __all__ = ["app", "main", "option_message", "version_option"]
@@ -417,12 +417,15 @@ def evaluate(
 ) -> None:
     """AP@0.7 / @0.5 (BEV and 3D), near/far, per scenario and sensor (DESIGN.md §10), and
     false positives per frame at score >= 0.5; on a simulated split or on frame directories."""
-    from fcooper.lab.report import run_evaluation, run_frames_evaluation
-
-    _set_threads(threads)
     # --frames N: captures per scene; --frames DIR: a directory (a value that is no integer).
     counts = [int(v) for v in frames or () if v.strip().isdigit()]
     directories = [Path(v) for v in frames or () if not v.strip().isdigit()]
+    for directory in directories:  # before torch loads: a mistyped path is answered at once
+        if not directory.is_dir():
+            raise FrameError(directory, "no such directory")
+    from fcooper.lab.report import run_evaluation, run_frames_evaluation
+
+    _set_threads(threads)
     fusions = tuple(m.strip() for m in fusion.split(","))
     name = "frames" if directories else split
     with _progress() as progress:

@@ -25,7 +25,7 @@ from rich.live import Live
 from rich.text import Text
 
 from fcooper.cli import version_option
-from fcooper.errors import FCooperError
+from fcooper.errors import ConfigError, FCooperError, FrameError
 from fcooper.heap import retain_freed_memory
 
 __all__ = ["EXIT_CODES", "app", "main"]
@@ -188,6 +188,12 @@ def _replay(
 ) -> None:
     if frames is None or server is None:
         raise _UsageError("--frames DIR and --server URL are required (see vehicle-client --help)")
+    # The argument errors made most, answered before torch loads (seconds on a small machine);
+    # ClientConfig and the reader check the rest, and these again.
+    if not frames.is_dir():
+        raise FrameError(frames, "no such directory")
+    if not server.startswith(("http://", "https://")):
+        raise ConfigError(f"server must be an http:// or https:// URL, got {server!r}")
     import torch
 
     from vehicle_client.config import (
@@ -339,8 +345,6 @@ _FLAGS = {
 
 def _flag_message(exc: FCooperError) -> str:
     """A :class:`ConfigError` names the Python field (``rate_hz must be ...``): say the flag."""
-    from fcooper.errors import ConfigError
-
     text = str(exc)
     if not isinstance(exc, ConfigError):
         return text

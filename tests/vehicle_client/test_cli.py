@@ -161,6 +161,28 @@ def test_bad_invocations_are_one_line(
     assert len(lines) == 1 and all(w in lines[0] for w in words), lines
 
 
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["--frames", "/nowhere", "--server", "http://127.0.0.1:1"],
+        ["--frames", ".", "--server", "h:1"],
+    ],
+    ids=["no-frames", "bad-server"],
+)
+def test_argument_errors_come_before_torch_loads(args: list[str]) -> None:
+    """The common mistakes are answered in a fraction of a second: torch is not imported."""
+    code = (
+        "import sys\n"
+        "from vehicle_client.cli import main\n"
+        f"sys.argv = ['vehicle-client', *{args!r}]\n"
+        "try:\n    main()\n"
+        "except SystemExit as exit:\n"
+        "    print(exit.code, 'torch' in sys.modules)\n"
+    )
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert run.stdout.split() == ["1", "False"], run.stdout + run.stderr
+
+
 @pytest.fixture(scope="module")
 def long_drive(tmp_path_factory: pytest.TempPathFactory, fleet: Any) -> Path:
     """Two vehicles over 8 captures (long enough to restart an edge under them)."""
