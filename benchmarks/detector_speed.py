@@ -1,4 +1,4 @@
-"""Detector stage timings: the vehicle part and the edge part (DESIGN.md §9).
+"""Detector stage timings: the vehicle part and the edge part (budgets: docs/benchmarks.md).
 
 Vehicle part: voxelize + VFE (VFF payload), + middle layers (SFF payload), on a simulated
 HDL-64E frame (~110-120k points). Edge part: RPN + decoding + NMS on one spatial map. Medians
@@ -76,8 +76,8 @@ def main() -> None:
         "# Detector stage timings (median ms, inference, batch 1)",
         "",
         f"{host_line(info)}. Frame: "
-        f"simulated HDL-64E, {rows[0]['points']:,} points. Budgets (DESIGN.md §9): vehicle "
-        "<= 60 ms, edge RPN part of <= 50 ms.",
+        f"simulated HDL-64E, {rows[0]['points']:,} points. Budgets "
+        "(docs/benchmarks.md#budgets): vehicle <= 60 ms, edge RPN part of <= 50 ms.",
         "",
         "| preset | threads | voxels | voxelize | VFE | middle | vehicle VFF | vehicle SFF "
         "| RPN+NMS |",

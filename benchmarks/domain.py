@@ -1,14 +1,14 @@
 """The reflectance shortcut and the real frames: the same weights on the same clouds with the
-intensity column changed (DESIGN.md §9's last two rows; issue #16).
+intensity column changed (the reflectance and real-LiDAR budgets of docs/benchmarks.md; issue #16).
 
 Simulated: the test scenes of Table 1 (SCENES per scenario and sensor, FRAMES captures), each
 vehicle a receiver on its own (fusion ``none``), its intensity as simulated, then replaced by a
 constant (0.5; and 0.29, about real KITTI's median), by uniform random values in [0, 1], and
-rescaled (x 0.2 and x 5, clipped to 1). Real: the KITTI HDL-64E frames of ``--real``
-(default ../shared/realdata/kitti/training; licence CC BY-NC-SA — read, never copied; skipped
-with a line saying so where absent) as recorded and with the same replacements (constant 0.05
-is our simulator's median). Geometry is untouched: what moves is what the model reads from
-intensity alone.
+rescaled (x 0.2 and x 5, clipped to 1). Real: the KITTI HDL-64E frames of ``--real`` (the
+KITTI training frames you have, outside the repository; licence CC BY-NC-SA — read, never
+copied; skipped with a line saying so where absent) as recorded and with the same
+replacements (constant 0.05 is our simulator's median). Geometry is untouched: what moves is
+what the model reads from intensity alone.
 
 Per variant: false positives per frame at score >= 0.5 (matching no ground-truth car at BEV IoU
 0.5; ignore boxes and, on KITTI, detections outside the labelled camera view left out), recall
@@ -176,7 +176,7 @@ def _anatomy(samples: list[Sample], frames: list[EvalFrame]) -> dict[str, dict[s
 
 
 def _verdicts(rows: list[dict[str, Any]]) -> list[str]:
-    """The §9 targets against the as-simulated rows."""
+    """The budgets (docs/benchmarks.md#budgets) against the as-simulated rows."""
     out = []
     base = {
         r["lidar"]: r for r in rows if r["data"] == "simulated" and r["variant"] == "as simulated"
@@ -265,7 +265,7 @@ def main() -> None:
                 for kind, a in anatomy.items()
             ),
         ]
-    lines += ["", "## Targets (DESIGN.md §9)", "", *_verdicts(rows)]
+    lines += ["", "## Targets (docs/benchmarks.md#budgets)", "", *_verdicts(rows)]
     write_results(
         args.out, {"rows": rows, "median_intensity": medians, "fp_anatomy": anatomy}, lines
     )

@@ -5,8 +5,9 @@ Three vehicles of a simulated test scene extract their payloads as vehicles woul
 per receiver: decoding the three bodies, then ``fcooper.edge.fuse_and_detect``, whose own
 per-stage times (fuse, middle, RPN, NMS + voting, box refinement) are reported as medians over
 REPEATS, with the total (decode + fuse_and_detect). VFF, SFF (all channels) and late fusion,
-for each torch thread count. Budget (DESIGN.md §9): decode + fuse + RPN + NMS p50 <= 50 ms.
-Writes benchmarks/results/edge_speed.{md,json}. Run: ``python benchmarks/edge_speed.py``.
+for each torch thread count. Budget (docs/benchmarks.md, "Budgets"): decode + fuse + RPN + NMS
+p50 <= 50 ms. Writes benchmarks/results/edge_speed.{md,json}. Run:
+``python benchmarks/edge_speed.py``.
 """
 
 from __future__ import annotations
@@ -114,8 +115,8 @@ def main() -> None:
         f"{host_line(info)}. Weights "
         f"`{loaded.model_id}`. Scene: multi-lane test seed 20000, three vehicles; the receiver "
         "and both neighbours decoded per request. `nms` = decoding, NMS and box voting; "
-        "`refine` = all passes of the box refiner. Budget (DESIGN.md §9): decode + fuse + RPN "
-        "+ NMS p50 <= 50 ms, p99 <= 120 ms.",
+        "`refine` = all passes of the box refiner. Budget (docs/benchmarks.md#budgets): "
+        "decode + fuse + RPN + NMS p50 <= 50 ms, p99 <= 120 ms.",
         "",
         "| sensor | payload | threads | kB (3 bodies) | "
         + " | ".join(STAGES)

@@ -9,9 +9,10 @@ VFF u8 with the client's default foreground reducer (only the cells near their o
 hits), a preset with ``+no-foreground`` every voxel. The edge runs its default, area fusion
 (the three cars share one pass per capture slot). Per stage:
 median and p95 over the answered frames, as the client's report gives them: extract, encode,
-uplink, the edge's own stages, downlink, total. Budget (DESIGN.md §9): extract + uplink + edge
-+ downlink p50 <= 100 ms for 3 vehicles, VFF u8, ``dsrc-6`` (the paper's 71 ms is the link
-alone). Writes benchmarks/results/end_to_end.{md,json}. Run: ``python benchmarks/end_to_end.py``.
+uplink, the edge's own stages, downlink, total. Budget (docs/benchmarks.md, "Budgets"): extract
++ uplink + edge + downlink p50 <= 100 ms for 3 vehicles, VFF u8, ``dsrc-6`` (the paper's 71 ms
+is the link alone). Writes benchmarks/results/end_to_end.{md,json}. Run:
+``python benchmarks/end_to_end.py``.
 """
 
 from __future__ import annotations
@@ -150,8 +151,8 @@ def main() -> None:
         verdict = "met" if p50 <= BUDGET_MS else "**missed**"
         lines += [
             "",
-            f"Budget (DESIGN.md §9), end to end p50 <= {BUDGET_MS:.0f} ms for 3 vehicles, VFF "
-            f"u8, dsrc-6: {p50:.1f} ms — {verdict}.",
+            f"Budget (docs/benchmarks.md#budgets), end to end p50 <= {BUDGET_MS:.0f} ms for 3 "
+            f"vehicles, VFF u8, dsrc-6: {p50:.1f} ms — {verdict}.",
         ]
     write_results(args.out, {"machine": machine, "edge": info, "runs": runs}, lines)
 

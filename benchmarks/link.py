@@ -48,7 +48,7 @@ SIZES = [10_000, 30_000, 100_000, 300_000, 1_000_000, 2_000_000]
 SENDERS = 4  # the concurrent case (and 1)
 REPEATS = 2  # runs per (preset, size, senders); the median is reported
 TC_PRESETS = ["dsrc-6", "dsrc-27"]
-BUDGET_VARIANT, BUDGET_VEHICLES = "VFF u8 + foreground", 50  # per dsrc-6 channel (§9)
+BUDGET_VARIANT, BUDGET_VEHICLES = "VFF u8 + foreground", 50  # per dsrc-6 channel (budgets)
 ANSWER_BYTES = 1_300  # the edge's answer on the downlink in the capacity table (late boxes)
 TARGET = 0.05  # |measured / model - 1| for payloads >= 100 kB
 QUICK = {"presets": ["dsrc-27", "nr-v2x"], "sizes": [10_000, 100_000], "senders": 2}
@@ -234,8 +234,8 @@ def _airtime_only(profile: str, nbytes: int) -> int:
 
 
 def _budget(payloads: dict[str, float], capacity: dict[str, dict[str, int]]) -> list[str]:
-    """The §9 capacity verdict (BUDGET_VARIANT, BUDGET_VEHICLES on dsrc-6); where it is
-    missed, the largest upload that would meet it."""
+    """The capacity budget's verdict (BUDGET_VARIANT, BUDGET_VEHICLES on dsrc-6; budgets:
+    docs/benchmarks.md); where it is missed, the largest upload that would meet it."""
     if BUDGET_VARIANT not in payloads:
         return []
     kb, n = payloads[BUDGET_VARIANT], capacity[BUDGET_VARIANT]["dsrc-6"]
@@ -393,8 +393,8 @@ def main() -> None:
         f"from [payload.md](payload.md)) and receives a {ANSWER_BYTES} B answer; "
         "captures are synchronised, so every upload contends with the others (Bianchi, n "
         "contenders). `dsrc-6 airtime only` leaves contention out (a perfect scheduler on "
-        f"the same channel). The budget (DESIGN.md §9): {BUDGET_VARIANT} >= {BUDGET_VEHICLES} "
-        "on dsrc-6.",
+        "the same channel). The budget (docs/benchmarks.md#budgets): "
+        f"{BUDGET_VARIANT} >= {BUDGET_VEHICLES} on dsrc-6.",
         "",
         "| variant | wire kB | " + " | ".join(cols) + " |",
         "|---|---:|" + "---:|" * len(cols),

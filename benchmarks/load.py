@@ -27,10 +27,10 @@ P99_1HZ_MS: every answer before the next capture). Per step also the area passes
 time of one ``fuse_area`` pass over the step's first slot. Also recorded: the same fusion in
 this process without the service (the reference for ``compute``) and the scheduling priority
 the run had.
-Targets (DESIGN.md §9): decode + fuse + RPN + NMS + refine p50 <= 50 ms, p99 <= 120 ms (lite,
-2 neighbours); >= 30 vehicles at 1 Hz with p99 < 250 ms and no errors; >= 100 on the corridor
-with p99 < 1 s; health p99 < 20 ms at that load. Writes benchmarks/results/load.{md,json}.
-Run: ``python benchmarks/load.py``.
+Targets (docs/benchmarks.md, "Budgets"): decode + fuse + RPN + NMS + refine p50 <= 50 ms,
+p99 <= 120 ms (lite, 2 neighbours); >= 30 vehicles at 1 Hz with p99 < 250 ms and no errors;
+>= 100 on the corridor with p99 < 1 s; health p99 < 20 ms at that load. Writes
+benchmarks/results/load.{md,json}. Run: ``python benchmarks/load.py``.
 """
 
 from __future__ import annotations
@@ -86,7 +86,7 @@ WARMUP_S = 3  # first slots of a step left out of the statistics (connections, f
 VEHICLES = "3,10,30,100"  # the sweep of N (groups: stops at its first failing step)
 FLEET = "corridor"  # "corridor": N cars on one 300 m road; "groups": groups of three 1 km apart
 CORRIDOR = SimConfig(scenario="corridor", vehicles=3, frames=5, lidar="vlp16", seed=20_000)
-ALWAYS_UP_TO = 3  # ...but not before N = 3: one full group, the §9 case of two neighbours
+ALWAYS_UP_TO = 3  # ...but not before N = 3: one full group, the budgets' case of two neighbours
 KIND, DTYPE = "voxel", "u8"  # VFF, u8 features, zstd
 SLOT_WAIT_MS = 300  # the server's capture-slot deadline (its default)
 SPREADS_MS = "100,1000"  # a sweep per spread: uploads leave uniformly within this after capture
@@ -105,7 +105,7 @@ EDGE_SETTINGS = ""  # more edge settings for a run, "k=v,k=v" (e.g. inference_wo
 SERVER = ""  # "" = start edge-server here; else its URL (with --keys)
 KEYS = ""  # with --server: the directory that server reads <vehicle_id>.pub from
 STAGES = ("decode", "slot_wait", "queue", "fuse", "middle", "rpn", "nms", "refine", "total")
-# the §9 budget's stages, and an area pass's own
+# the compute budget's stages (docs/benchmarks.md#budgets), and an area pass's own
 COMPUTE = ("decode", "place", "fuse", "middle", "rpn", "nms", "refine", "shift", "dedup", "answer")
 OUT = Path(__file__).parent / "results" / "load"
 # -------------------------------------------------------------------------------------------
@@ -718,7 +718,7 @@ def markdown(payload: dict[str, Any]) -> list[str]:
         for s in mine:
             if s["vehicles"] in shown:
                 lines += _stage_table(s)
-    lines += ["", "## Targets (DESIGN.md §9)", ""]
+    lines += ["", "## Targets (docs/benchmarks.md#budgets)", ""]
     lines += [f"- {t['what']}: {t['measured']} — **{t['verdict']}**" for t in payload["targets"]]
     return lines
 
@@ -726,9 +726,9 @@ def markdown(payload: dict[str, Any]) -> list[str]:
 def targets(
     steps: Sequence[dict[str, Any]], best: int | None, best_1hz: int | None = None
 ) -> list[dict[str, str]]:
-    """The §9 budgets against the first spread's steps: compute of the requests fused with two
-    neighbours at the lightest step that has them (the per-request cost) and at the largest
-    sustained N; vehicles; health at that N."""
+    """The budgets (docs/benchmarks.md, "Budgets") against the first spread's steps: compute of
+    the requests fused with two neighbours at the lightest step that has them (the per-request
+    cost) and at the largest sustained N; vehicles; health at that N."""
     out = []
     spread = steps[0]["spread_ms"]
     mine = [s for s in steps if s["spread_ms"] == spread]

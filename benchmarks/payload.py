@@ -8,11 +8,12 @@ features + int64 coordinates, the paper's "raw" sizes) and on the wire, encode a
 of feature bytes, transmission time at DSRC goodput, and AP@0.7 (rotated BEV, cooperative
 truth) near / far. Writes benchmarks/results/payload.{md,json} and payload.png.
 
-Real frames: the KITTI HDL-64E frames of ``--real`` (default ../shared/realdata/kitti/training;
-CC BY-NC-SA — read, never copied; skipped with a line saying so where absent), each encoded as a
-neighbour would send it: median wire bytes per variant, and what share of a frame's voxels or
-cells the foreground reducer keeps, beside the same on our simulated HDL-64E frames (there is
-no second car to fuse, so no AP). Run: ``python benchmarks/payload.py``.
+Real frames: the KITTI HDL-64E frames of ``--real`` (the KITTI training frames you have,
+outside the repository; CC BY-NC-SA — read, never copied; skipped with a line saying so where
+absent), each encoded as a neighbour would send it: median wire bytes per variant, and what
+share of a frame's voxels or cells the foreground reducer keeps, beside the same on our
+simulated HDL-64E frames (there is no second car to fuse, so no AP). Run:
+``python benchmarks/payload.py``.
 """
 
 from __future__ import annotations

@@ -6,8 +6,8 @@ Every frame is cut to the same region, the front sector a KITTI camera labels (|
 deg) inside the ``lite`` grid's +-32 m square, in the LiDAR frame (x forward, y left, z up),
 with the ground taken at the mount height below the sensor (1.73 m for both our sensors and
 KITTI's). Simulated: the test scenes (SCENES per scenario and sensor, FRAMES captures, every
-connected car a receiver). Real: the KITTI HDL-64E frames of ``--real`` (default
-../shared/realdata/kitti/training; CC BY-NC-SA — read, never copied; skipped with a line
+connected car a receiver). Real: the KITTI HDL-64E frames of ``--real`` (the KITTI training
+frames you have, outside the repository; CC BY-NC-SA — read, never copied; skipped with a line
 saying so where absent).
 
 Per frame, medians over frames:

@@ -10,8 +10,8 @@ itself), judged against its own ground truth (cars with >= 5 of its own hits). S
 - **corridor**: the corridor, never in any training set (2-3 lanes each way, parking lanes,
   other seeds: the last test seeds), with the LiDAR at 1.73 m (KITTI's) and at each of
   MOUNTS (m): the **validation family**;
-- **real KITTI**: the 14 labelled HDL-64E frames of ``--real`` (default
-  ../shared/realdata/kitti/training; licence CC BY-NC-SA: read, never copied; skipped with a line
+- **real KITTI**: the 14 labelled HDL-64E frames of ``--real`` (the KITTI training frames you
+  have, outside the repository; licence CC BY-NC-SA: read, never copied; skipped with a line
   saying so where absent), the labelled camera view only.
 
 Per set and weights: AP@0.7 and AP@0.5 (rotated BEV, near < 20 m and all), false positives per

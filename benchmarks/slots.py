@@ -10,7 +10,7 @@ test scenes of at most GROUP_MAX vehicles, groups GROUP_GAP_M apart: beyond fusi
 each other, inside one roadside unit's radio range), per setting: the share of uploads fused
 with all their expected neighbours (every vehicle of the slot within the edge's range), the
 mean neighbours fused, client latency p50/p99, and AP@0.7 (rotated BEV, cooperative ground
-truth, DESIGN.md §10) of the boxes each response returned; and the same for every vehicle's
+truth, docs/evaluation.md) of the boxes each response returned; and the same for every vehicle's
 latest detections read LATEST_AT_S into the slot (``GET /v1/vehicles/{id}/detections``: the
 answer, or its re-fusion with a neighbour that came after the deadline). Two offline rows per
 fleet give the bounds: the same frames fused with all expected neighbours, and with none

@@ -2,7 +2,7 @@
 
 Runs ``none, vff, sff, raw, late`` with the shipped weights on the fixed test split, three
 scenarios x VLP-16 and HDL-64E, AP@0.7 rotated BEV IoU against the cooperative ground truth
-(DESIGN.md §10), near (< 20 m) and far; prints the paper's own numbers beside ours. Writes
+(docs/evaluation.md), near (< 20 m) and far; prints the paper's own numbers beside ours. Writes
 benchmarks/results/table1.{md,json} and table1_cdf.png (``--out DIR``: into DIR instead), with one
 progress line per step on stderr. Run: ``python benchmarks/table1.py``.
 """

@@ -1,4 +1,4 @@
-"""edge-server: the F-Cooper edge as an async FastAPI service (DESIGN.md §8, issue 14).
+"""edge-server: the F-Cooper edge as an async FastAPI service (docs/edge.md, issue 14).
 
 Vehicles upload signed frames (:mod:`fcooper.codec`, :mod:`fcooper.signing`) to
 ``POST /v1/frames``; the edge keeps each vehicle's latest frame, waits for the neighbours of

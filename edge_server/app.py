@@ -135,7 +135,7 @@ def create_app(settings: EdgeSettings | None = None, *, model: EdgeModel | None 
         version=__version__,
         description="Feature-level cooperative perception: vehicles upload signed LiDAR "
         "features (VFF, SFF), raw points or boxes; the edge fuses each with its capture slot's "
-        "neighbours and answers with 3D boxes (DESIGN.md §8).",
+        "neighbours and answers with 3D boxes (docs/edge.md in the repository).",
         lifespan=lifespan,
     )
     app.state.metrics = edge_metrics

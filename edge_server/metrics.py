@@ -1,4 +1,4 @@
-"""Prometheus metrics of one edge (DESIGN.md §8): ``fcooper_`` prefix, base units in names.
+"""Prometheus metrics of one edge (docs/edge.md): ``fcooper_`` prefix, base units in names.
 
 Each app has its own :class:`~prometheus_client.CollectorRegistry`, so several apps live in one
 process (the tests) without clashing. Series labelled by vehicle outlive the store's short TTL

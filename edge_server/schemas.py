@@ -3,7 +3,7 @@
 :class:`FrameResult` is the contract of ``POST /v1/frames`` that load generators and clients are
 written against: keep its fields as they are. Boxes are ``[x, y, z, l, w, h, yaw]`` (m, rad),
 box centre; ``boxes`` in the receiver's LiDAR frame (its reported pose), ``world_boxes`` in the
-world frame (DESIGN.md §3).
+world frame (docs/formats.md).
 """
 
 from __future__ import annotations

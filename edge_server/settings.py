@@ -203,9 +203,9 @@ class EdgeSettings(BaseSettings):
     rate_burst: PositiveInt = Field(default=3, description="Frames a vehicle may send at once.")
     keys_dir: Path | None = Field(default=None, description="Enrolled keys, <vehicle_id>.pub.")
     allow_unsigned: bool = Field(default=False, description="Take unsigned frames (demos only).")
-    # Vehicles and edge on one clock (GPS time, DESIGN.md's shared clock): a capture time more
-    # than this from the edge's wall clock is refused, which also bounds how old a frame an
-    # edge restarted without its replay file could take once more.
+    # Vehicles and edge on one clock (GPS time, the shared clock of docs/formats.md): a capture
+    # time more than this from the edge's wall clock is refused, which also bounds how old a
+    # frame an edge restarted without its replay file could take once more.
     clock_window: float = Field(
         default=30.0,
         ge=0,

@@ -1,6 +1,6 @@
 """Capture slots: which neighbours a receiver's frame should wait for, and waiting for them.
 
-Vehicles capture at about the same instant and upload over a slow radio (DESIGN.md §8), so the
+Vehicles capture at about the same instant and upload over a slow radio (docs/edge.md), so the
 first uploader of a slot would otherwise be fused only with last second's neighbours, which
 are outside the skew window, i.e. with nobody. The neighbours *expected* in a receiver's slot
 are the stored vehicles (active within the TTL) that :func:`fcooper.edge.select_neighbours`

@@ -96,7 +96,7 @@ def _set_threads(threads: int | None) -> None:
 @app.command()
 def simulate(
     out: Annotated[
-        Path, typer.Option("--out", "-o", help="Directory to write (DESIGN.md §4 layout).")
+        Path, typer.Option("--out", "-o", help="Directory to write (layout: docs/formats.md).")
     ],
     scenario: Annotated[
         str,
@@ -415,7 +415,7 @@ def evaluate(
     ] = None,
     threads: ThreadsOption = None,
 ) -> None:
-    """AP@0.7 / @0.5 (BEV and 3D), near/far, per scenario and sensor (DESIGN.md §10), and
+    """AP@0.7 / @0.5 (BEV and 3D), near/far, per scenario and sensor (docs/evaluation.md), and
     false positives per frame at score >= 0.5; on a simulated split or on frame directories."""
     from fcooper.lab.report import run_evaluation, run_frames_evaluation
 

@@ -1,6 +1,6 @@
 """The edge side of the seam: a receiver's payload + its neighbours' -> boxes (paper Fig. 3).
 
-The payload's kind fixes the fusion (DESIGN.md §6): ``voxel`` -> VFF, then middle layers and
+The payload's kind fixes the fusion (README.md, the seam): ``voxel`` -> VFF, then middle layers and
 RPN; ``spatial`` -> SFF, then RPN; ``points`` -> raw fusion (Cooper), then the whole detector;
 ``boxes`` -> late fusion. Neighbours are aligned with the poses the vehicles *report*
 (``WireFrame.pose``), as an edge must.

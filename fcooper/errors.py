@@ -69,7 +69,7 @@ class InputError(FCooperError):
 
 
 class CodecError(InputError):
-    """A wire frame cannot be encoded or decoded (DESIGN.md §7).
+    """A wire frame cannot be encoded or decoded (docs/formats.md, "Wire format v1").
 
     ``field`` is the wire key or stage at fault (``"feats"``, ``"body"``, ``"compression"``, ...);
     the message starts with it, e.g. ``feats: 1234 bytes, expected N*C*2 = 1200 for N=100, C=6,
@@ -79,8 +79,9 @@ class CodecError(InputError):
 
 class ModelMismatchError(FCooperError):
     """A payload was produced by another model than the one asked to use it (the paper's "same
-    model" assumption, DESIGN.md §5): another weights hash, grid or channel count. The edge
-    answers 409. ``field`` names the part that differs (``"model"``, ``"grid"``, ``"channels"``).
+    model" assumption; docs/edge.md, "Errors"): another weights hash, grid or channel count. The
+    edge answers 409. ``field`` names the part that differs (``"model"``, ``"grid"``,
+    ``"channels"``).
     """
 
     def __init__(self, field: str, expected: object, got: object) -> None:

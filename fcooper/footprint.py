@@ -4,8 +4,8 @@ A vehicle's LiDAR cloud is cropped of the car that carries it (real pipelines do
 our simulator), which leaves a car-sized hole around the sensor bordered by the nearest ground
 returns. A detector sees "car" in that hole: on real KITTI frames the shipped weights put a box
 within about 1.5 m of the sensor in 11 of 14 frames, at scores up to 1.0. It is no false car for
-the vehicle's own evaluation (its own car is an ignore box, DESIGN.md §10), but it is nonsense in
-an answer: the vehicle is told that a car sits where it is.
+the vehicle's own evaluation (its own car is an ignore box, docs/evaluation.md), but it is
+nonsense in an answer: the vehicle is told that a car sits where it is.
 
 Geometry settles it without learning: no other car can overlap the receiver's own body, so a
 detection whose bird's-eye footprint lies largely inside the receiver's is the receiver itself.

@@ -1,4 +1,4 @@
-"""Feature fusion of the paper §3.1-3.2 and its baselines, as pure tensor functions (DESIGN.md §6).
+"""Feature fusion of the paper §3.1-3.2 and its baselines, as pure tensor functions (README.md).
 
 - :func:`vff` — voxel feature fusion: sender voxels moved into the receiver grid by ``T_r_s``;
   a centre within ``tol`` of a voxel boundary touches the neighbour across it, per axis, which

@@ -1,4 +1,4 @@
-"""Poses, rigid transforms, boxes and rotated IoU (DESIGN.md §3).
+"""Poses, rigid transforms, boxes and rotated IoU (docs/formats.md).
 
 Conventions, defined here once for the whole project:
 

@@ -1,4 +1,4 @@
-"""Per-vehicle frame signatures (DESIGN.md §7, as IEEE 1609.2 signs every V2X message).
+"""Per-vehicle frame signatures (docs/edge.md, as IEEE 1609.2 signs every V2X message).
 
 V2X radios broadcast: a bearer token sent in clear is heard by every car in range, so the
 edge trusts a frame only if it carries its vehicle's Ed25519 signature over everything that

@@ -2,7 +2,7 @@
 
 A :class:`VoxelGrid` divides a LiDAR-frame box ``[x0, x1) x [y0, y1) x [z0, z1)`` into voxels of
 ``(vx, vy, vz)`` metres. A voxel's integer coordinate is ``(ix, iy, iz)`` and its *linear key*
-``ix + nx * (iy + ny * iz)`` — the key the per-vehicle hash tables of VFF use (DESIGN.md §6).
+``ix + nx * (iy + ny * iz)`` — the key the per-vehicle hash tables of VFF use (README.md, the seam).
 
 :func:`voxelize` is vectorised end to end (one sort, one unique, scatters); it never loops over
 points or voxels in Python.

@@ -1,5 +1,5 @@
 """netem: the DSRC / V2X link emulator: a pure link model and one shared radio channel per
-cell, applied to real bytes (DESIGN.md §2; docs/link.md).
+cell, applied to real bytes (README.md, "Layout"; docs/link.md).
 
 The vehicles around one roadside unit share one medium: their uplinks and the edge's
 downlinks contend for it, so ``k`` vehicles sending at once each take about ``k`` times as
@@ -30,6 +30,9 @@ from netem.profile import GilbertElliott, LinkProfile
 from netem.proxy import LinkProxy
 from netem.transport import LinkTransport
 
+# The project's version (pyproject.toml, as fcooper.__version__): netem imports nothing of fcooper.
+__version__ = "0.1.0"
+
 __all__ = [
     "PROFILES",
     "GilbertElliott",
@@ -43,6 +46,7 @@ __all__ = [
     "TcError",
     "Transfer",
     "UnknownProfileError",
+    "__version__",
     "get_profile",
     "goodput_bps",
     "predict",

@@ -20,6 +20,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from netem import __version__
 from netem.channel import SharedChannel
 from netem.errors import LinkError, UnknownProfileError
 from netem.model import frame_cost_s, frame_s, goodput_bps, latency_only, mean_latency_s
@@ -34,6 +35,24 @@ app = typer.Typer(
     add_completion=False,
     pretty_exceptions_enable=False,
 )
+
+
+def _show_version(value: bool) -> None:
+    if value:
+        print(f"netem {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _root(
+    version: Annotated[
+        bool,
+        typer.Option(
+            "--version", callback=_show_version, is_eager=True, help="Print the version and exit."
+        ),
+    ] = False,
+) -> None:
+    """The link emulator's command line (the commands below)."""
 
 
 class _UsageError(LinkError):

@@ -10,7 +10,7 @@
      └── TcError                 ``netem tc``: not permitted here (not root, no network
                                  namespaces, no htb) or a ``tc``/``ip`` command failed
 
-``netem`` imports nothing of ``fcooper`` (DESIGN.md §2), so the tree is its own.
+``netem`` imports nothing of ``fcooper`` (README.md, "Layout"), so the tree is its own.
 """
 
 from __future__ import annotations

@@ -1,5 +1,5 @@
 """The house a newcomer reads: package docstrings and exports match the modules that are there,
-and the runtime core never imports the offline lab (DESIGN.md §2)."""
+and the runtime core never imports the offline lab (README.md, "Layout")."""
 
 from __future__ import annotations
 
@@ -98,6 +98,7 @@ def test_the_runtime_core_never_imports_the_lab() -> None:
         ("fcooper.cli", "fcooper"),
         ("edge_server.cli", "edge-server"),
         ("vehicle_client.cli", "vehicle-client"),
+        ("netem.cli", "netem"),
     ],
 )
 def test_every_command_line_tells_its_version(module: str, program: str) -> None:

@@ -96,7 +96,7 @@ def test_links_resolve_inside_repository(document: Path) -> None:
         ("README.md#results", False),
         ("#quick-start", False),
         ("README.md#no-such-heading", True),
-        ("../shared/DESIGN.md", True),
+        ("../elsewhere/notes.md", True),
         ("docs/../../outside.md", True),
         ("https://example.org", True),
         ("/etc/passwd", True),

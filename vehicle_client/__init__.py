@@ -1,4 +1,4 @@
-"""``vehicle-client``: emulated connected vehicles for the F-Cooper edge (DESIGN.md §1, §2).
+"""``vehicle-client``: emulated connected vehicles for the F-Cooper edge (README.md).
 
 A run replays a frame directory on the wall clock — one vehicle folder is one car, several are
 a fleet sharing one emulated radio channel — and for every capture extracts the payload with the

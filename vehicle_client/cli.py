@@ -60,7 +60,7 @@ def _say(text: str, live: Live | None = None) -> None:
 def replay(
     ctx: typer.Context,
     frames: Annotated[
-        Path | None, typer.Option(help="Frame directory (DESIGN.md §4): one folder per vehicle.")
+        Path | None, typer.Option(help="Frame directory (docs/formats.md): one folder per vehicle.")
     ] = None,
     server: Annotated[
         str | None, typer.Option(help="The edge's base URL, e.g. http://127.0.0.1:8000.")

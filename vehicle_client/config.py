@@ -1,7 +1,7 @@
 """What one run of the client does: a frozen, validated :class:`ClientConfig`.
 
 The CLI builds it from its options; everything below reads it. Fusion modes map to the wire's
-payload kinds (DESIGN.md §1): ``vff`` -> ``voxel``, ``sff`` -> ``spatial``, ``raw`` ->
+payload kinds (README.md): ``vff`` -> ``voxel``, ``sff`` -> ``spatial``, ``raw`` ->
 ``points``, ``late`` -> ``boxes``; ``none`` uploads nothing (the vehicle detects alone).
 Invalid values raise :class:`~fcooper.errors.ConfigError` naming the field.
 """
@@ -95,7 +95,7 @@ def parse_pose_sigma(text: str | None) -> tuple[float, float] | None:
 class ClientConfig:
     """One replay of a frame directory against one edge.
 
-    frames:        the frame directory (DESIGN.md §4); each vehicle folder is one car.
+    frames:        the frame directory (docs/formats.md); each vehicle folder is one car.
     server:        the edge's base URL (``http://127.0.0.1:8000``).
     mode:          one of :data:`MODES`.
     channels:      SFF only: channel indices sent (None: all).

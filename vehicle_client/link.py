@@ -1,6 +1,6 @@
 """The emulated radio between a vehicle and the edge: :mod:`netem` transports on one channel.
 
-All vehicles of a fleet sit in one cell and contend for one medium (DESIGN.md §1, issue 15),
+All vehicles of a fleet sit in one cell and contend for one medium (docs/link.md, issue 15),
 so a run builds ONE :class:`netem.SharedChannel` and gives every vehicle its own
 :class:`netem.LinkTransport` on it. The transport shapes both directions and reports what
 each took in ``response.extensions["netem"]``; :func:`link_times` reads that. ``ideal`` sends

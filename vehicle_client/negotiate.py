@@ -1,6 +1,6 @@
 """The first call of a run: ``GET /v1/info``, checked against this vehicle (docs/edge.md).
 
-The edge refuses features of another model with 409 (DESIGN.md §5, the paper's "same model"
+The edge refuses features of another model with 409 (docs/edge.md, the paper's "same model"
 assumption); asking first turns that into one clear message before any frame is extracted,
 and catches what would otherwise fail frame by frame: a payload kind, compression or dtype the
 edge does not take, and a mismatch of signing modes.

@@ -8,11 +8,11 @@ parts, from the emulated link), ``server.<stage>`` (the edge's ``times_ms``: ``s
 link and HTTP), ``total`` (extraction start
 to the answer), and ``lag`` (how late the capture started against the wall clock).
 
-AP follows DESIGN.md §10 through the lab's own functions (:func:`fcooper.lab.evaluate.overall_ap`
-as ``fcooper evaluate`` runs it): rotated BEV IoU 0.7, each frame judged by the *cooperative*
-ground truth (cars inside the grid hit by at least ``DEFAULT_MIN_POINTS`` returns of any
-replayed vehicle; the vehicle's own car and everything else an ignore box), alone and fused
-over the same answered frames.
+AP follows docs/evaluation.md through the lab's own functions
+(:func:`fcooper.lab.evaluate.overall_ap` as ``fcooper evaluate`` runs it): rotated BEV IoU 0.7,
+each frame judged by the *cooperative* ground truth (cars inside the grid hit by at least
+``DEFAULT_MIN_POINTS`` returns of any replayed vehicle; the vehicle's own car and everything
+else an ignore box), alone and fused over the same answered frames.
 """
 
 from __future__ import annotations

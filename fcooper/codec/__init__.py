@@ -1,4 +1,4 @@
-"""Wire format v1 (DESIGN.md §7): one vehicle frame as one compressed msgpack map.
+"""Wire format v1 (docs/formats.md): one vehicle frame as one compressed msgpack map.
 
 The HTTP body is the map, compressed whole (``Content-Encoding: zstd`` or ``gzip``). Arrays are
 msgpack ``bin`` of little-endian numbers, never lists of floats; ``pose`` too::

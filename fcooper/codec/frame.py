@@ -1,4 +1,4 @@
-"""The decoded form of a wire frame: a header and one of four payloads (DESIGN.md §7).
+"""The decoded form of a wire frame: a header and one of four payloads (docs/formats.md).
 
 Payloads hold numpy arrays (the codec's own currency); each converts to and from the torch
 containers of the detector, so a vehicle writes ``VoxelPayload.from_features(table, grid)`` and
@@ -87,7 +87,7 @@ class SpatialPayload:
     cells:        (N, 2) int64 ix, iy (column < W = nx, row < H = ny); each row unique.
     features:     (N, K) float32 >= 0, the map's values at those cells in the sent channels.
     channels:     (K,) int64 indices into the map's S channels, unique, in sending order
-                  (a range such as 55-99 or a ranked top-k, DESIGN.md §6).
+                  (a range such as 55-99 or a ranked top-k; README.md, the seam).
     grid:         (nx, ny) = (W, H); linear key ``ix + nx * iy``, as in :func:`fcooper.fusion.sff`.
     num_channels: S, the channels of the full map.
 
@@ -213,11 +213,11 @@ Payload = VoxelPayload | SpatialPayload | PointsPayload | BoxesPayload
 
 @dataclass(frozen=True, eq=False)
 class WireFrame:
-    """One vehicle's upload (DESIGN.md §7); the wire version is :data:`WIRE_VERSION`.
+    """One vehicle's upload (docs/formats.md); the wire version is :data:`WIRE_VERSION`.
 
     vehicle_id: ``[A-Za-z0-9_.-]``, 1-64 characters.
     seq:        frame counter, >= 0, increasing per vehicle (the edge checks the order).
-    t:          capture time, seconds on the shared clock (DESIGN.md §3).
+    t:          capture time, seconds on the shared clock (docs/formats.md).
     pose:       x, y, z, roll, pitch, yaw of the sender's LiDAR in the world frame (m, rad).
     model:      the detector that produced the features: preset and weights hash, e.g.
                 ``"lite:0123abcd"``; printable ASCII without spaces, 1-128 characters.

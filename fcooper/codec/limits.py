@@ -8,8 +8,8 @@ from fcooper.errors import ConfigError
 
 __all__ = ["DEFAULT_LIMITS", "DTYPES", "MAX_GRID_CELLS", "CodecLimits"]
 
-# Feature encodings of the wire (DESIGN.md §7): little-endian float32, float16, or uint8 with a
-# float32 step per channel.
+# Feature encodings of the wire (docs/formats.md, "Wire format v1"): little-endian float32,
+# float16, or uint8 with a float32 step per channel.
 DTYPES: tuple[str, ...] = ("f32", "f16", "u8")
 
 # Linear keys are gap-coded as unsigned varints and summed in int64: 2**40 cells times the

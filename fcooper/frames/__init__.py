@@ -1,4 +1,4 @@
-"""Frame directories on disk (DESIGN.md §4): our own layout, KITTI ``velodyne/`` folders (with
+"""Frame directories on disk (docs/formats.md): our own layout, KITTI ``velodyne/`` folders (with
 ``label_2`` + ``calib``), OPV2V/V2XSet scenarios and the DAIR-V2X cooperative layout, all read
 through one :class:`FrameSource` interface.
 

@@ -1,8 +1,8 @@
 """Strict checks of parsed JSON/YAML values, each failure a :class:`FrameError` naming the file.
 
-The frame formats are small and fixed (DESIGN.md §4), so readers reject what they do not know
-(unknown keys, wrong lengths, non-finite numbers) instead of guessing: a typo in a hand-edited
-file then fails loudly at the file, not later as a wrong pose.
+The frame formats are small and fixed (docs/formats.md, "Frame directories"), so readers reject
+what they do not know (unknown keys, wrong lengths, non-finite numbers) instead of guessing: a
+typo in a hand-edited file then fails loudly at the file, not later as a wrong pose.
 """
 
 from __future__ import annotations

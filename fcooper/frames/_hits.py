@@ -1,5 +1,5 @@
 """LiDAR hits per labelled object, for layouts whose labels do not carry them (KITTI, OPV2V,
-DAIR-V2X): the ground-truth rule of DESIGN.md §10 needs ``Label.points``."""
+DAIR-V2X): the ground-truth rule of docs/evaluation.md needs ``Label.points``."""
 
 from __future__ import annotations
 

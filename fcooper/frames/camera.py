@@ -9,7 +9,7 @@ its centre and where its image box lies less than half inside a ``DontCare`` box
 KITTI's own devkit (a detection overlapping a DontCare region by more than half of its own
 2D area is ignored).
 
-Frames: ``T_cam_world`` takes world-frame points (DESIGN.md §3) to the camera frame (x right,
+Frames: ``T_cam_world`` takes world-frame points (docs/formats.md) to the camera frame (x right,
 y down, z forward, metres: KITTI's rectified camera); ``P`` (3 x 4) takes camera-frame points
 to pixels (u right, v down).
 """

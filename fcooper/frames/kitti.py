@@ -15,7 +15,7 @@ length, ``ry`` the heading about the camera's y axis (0 = facing the camera's +x
 and ``Tr_velo_cam`` are accepted too). With ``T = R0_rect · Tr_velo_to_cam`` (LiDAR -> rectified
 camera), a label becomes our LiDAR-frame box ``(x, y, z, l, w, h, yaw)``: centre
 ``T⁻¹ · (x, y - h/2, z)``, yaw the angle of ``T⁻¹``'s rotation of the heading ``(cos ry, 0,
--sin ry)``, sizes ``l, w, h`` (DESIGN.md §3).
+-sin ry)``, sizes ``l, w, h`` (docs/formats.md).
 
 Classes: ``Car`` -> ``car``; every other class keeps its KITTI name in lower case (``van``,
 ``truck``, ``pedestrian``, ``person_sitting``, ``cyclist``, ``tram``, ``misc``). Only ``car``

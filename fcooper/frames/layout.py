@@ -1,4 +1,4 @@
-"""Our own frame directory (DESIGN.md §4): reader and the writers that produce it.
+"""Our own frame directory (docs/formats.md): reader and the writers that produce it.
 
 ::
 

@@ -1,7 +1,7 @@
 """The OPV2V layout: one scenario folder, ``<cav_id>/<timestamp>.pcd`` + ``<timestamp>.yaml``.
 
 OPV2V is recorded in CARLA, whose world is LEFT-handed (x forward/east, y right, z up) with
-poses ``[x, y, z, roll, yaw, pitch]`` in degrees. This module is the one place (DESIGN.md §3)
+poses ``[x, y, z, roll, yaw, pitch]`` in degrees. This module is the one place (docs/formats.md)
 where that is converted into our right-handed frames by mirroring y, ``M = diag(1, -1, 1)``:
 
 - points, positions and box centres: ``y -> -y``;

@@ -1,7 +1,7 @@
 """LiDAR clouds as KITTI-style ``.bin`` files: raw little-endian float32 ``N x 4``, no header.
 
 Columns are x, y, z (metres, LiDAR frame: x forward, y left, z up) and intensity in [0, 1]
-(DESIGN.md §3). A 0-byte file is a valid empty cloud.
+(docs/formats.md). A 0-byte file is a valid empty cloud.
 """
 
 from __future__ import annotations

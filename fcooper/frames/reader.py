@@ -17,7 +17,7 @@ __all__ = ["open_frames"]
 def open_frames(root: Path | str) -> FrameSource:
     """Open ``root`` as a :class:`FrameSource`, detecting its layout, first match wins:
 
-    1. our own layout (DESIGN.md §4): ``root/scene.json``;
+    1. our own layout (docs/formats.md): ``root/scene.json``;
     2. KITTI: ``root`` is, or contains, a ``velodyne/`` folder of ``*.bin`` files;
     3. DAIR-V2X cooperative: ``root/cooperative/data_info.json`` beside ``vehicle-side/``;
     4. OPV2V: sub-folders ``<cav_id>/`` holding ``<timestamp>.pcd`` (+ ``.yaml``).

@@ -1,6 +1,6 @@
-"""In-memory records of one frame directory (DESIGN.md §4).
+"""In-memory records of one frame directory (docs/formats.md, "Frame directories").
 
-Frames and units are those of DESIGN.md §3: points in the LiDAR frame (x forward, y left, z up),
+Frames and units are those of docs/formats.md: points in the LiDAR frame (x forward, y left, z up),
 poses ``(x, y, z, roll, pitch, yaw)`` in metres/radians giving ``T_world_lidar`` with
 R = Rz(yaw) Ry(pitch) Rx(roll), boxes ``(x, y, z, l, w, h, yaw)`` centred, world frame in labels.
 """

@@ -1,4 +1,4 @@
-"""The reading interface every frame-directory format implements (DESIGN.md §4)."""
+"""The reading interface every frame-directory format implements (docs/formats.md)."""
 
 from __future__ import annotations
 
@@ -26,7 +26,7 @@ class FrameSource(ABC):
 
     Frames are identified by ``(vehicle_id, index)``; frames of different vehicles with the same
     index were captured together (one scene step). Indices need not be contiguous. Points come
-    back in the vehicle's LiDAR frame and poses/labels in the world frame of DESIGN.md §3,
+    back in the vehicle's LiDAR frame and poses/labels in the world frame of docs/formats.md,
     whatever the layout on disk; reading is lazy (one file pair per :meth:`read`).
 
     Subclasses pass the index table to ``__init__`` and implement :meth:`_read` and

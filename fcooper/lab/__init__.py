@@ -4,7 +4,7 @@ Nothing in the runtime core (``geometry``, ``frames``, ``voxel``, ``model``, ``f
 ``codec``, ``reducers``, ``vehicle``, ``edge``, ``cooperative``) imports this package; the
 lab imports the core. Modules:
 
-- ``samples``, ``datasets``: receiver samples and their ground truth (DESIGN.md §10), simulated
+- ``samples``, ``datasets``: receiver samples and their ground truth (docs/evaluation.md), simulated
   splits cached on disk;
 - ``fused_inputs``, ``train``: fused training (every mode, one set of weights);
 - ``metrics``, ``evaluate``, ``report``: the evaluation protocol and ``fcooper evaluate``;

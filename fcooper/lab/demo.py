@@ -1,4 +1,4 @@
-"""``fcooper demo``: the whole system on one machine, each part its own process (DESIGN.md §2).
+"""``fcooper demo``: the whole system on one machine, each part its own process (README.md).
 
 One command, no set-up: simulate a small scene (:mod:`fcooper.sim`), make a key pair per
 vehicle in a temporary directory and enrol them (``edge-server enroll``), start

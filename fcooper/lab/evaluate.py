@@ -1,4 +1,4 @@
-"""Evaluation protocol of DESIGN.md §10 (``fcooper evaluate``).
+"""Evaluation protocol of docs/evaluation.md (``fcooper evaluate``).
 
 For every receiver sample of a split, the detector's boxes are matched against two ground
 truths at once — the cars the receiver itself sees (``own``) and those any connected vehicle
@@ -305,7 +305,7 @@ def operating_points(
     frames: Sequence[EvalFrame], truth: str, min_score: float = 0.5
 ) -> dict[str, OperatingPoint]:
     """Per sensor (and ``"all"``): false positives per frame and recall at score >= ``min_score``
-    (the real-data target of DESIGN.md §9 is at most 2 per frame at 0.5)."""
+    (the real-data budget: docs/benchmarks.md, "Budgets")."""
     fps: dict[str, int] = defaultdict(int)
     count: dict[str, int] = defaultdict(int)
     n_gt: dict[str, int] = defaultdict(int)

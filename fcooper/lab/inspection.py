@@ -1,6 +1,6 @@
 """What a frame directory holds: vehicles, frames, points and who sees which object.
 
-The visibility counts use the cooperative ground-truth rule of DESIGN.md §10: an object counts
+The visibility counts use the cooperative ground-truth rule of docs/evaluation.md: an object counts
 as seen by a vehicle when at least ``min_points`` of that vehicle's LiDAR returns hit it.
 """
 

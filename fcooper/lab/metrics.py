@@ -1,4 +1,4 @@
-"""Average precision for 3D car detection (DESIGN.md §10).
+"""Average precision for 3D car detection (docs/evaluation.md).
 
 Per frame, detections are matched greedily by descending score to the unmatched ground-truth
 box of highest IoU (rotated BEV or 3D) at or above the threshold. Detections that instead

@@ -81,7 +81,8 @@ class EvalReport:
             lines.append("")
         lines += [
             "`own`: cars with ≥ min_points hits from the receiver itself; `coop`: from any "
-            "connected vehicle (DESIGN.md §10). Share seen = own ground truth / coop ground truth.",
+            "connected vehicle (docs/evaluation.md). Share seen = own ground truth / coop ground "
+            "truth.",
             "",
         ]
         if self.meta.get("evaluated_region"):

@@ -1,6 +1,6 @@
 """Receiver-frame samples: one vehicle's cloud, its neighbours and the ground truth it is judged by.
 
-Ground truth follows DESIGN.md §10. For a receiver, a labelled **car** whose centre lies inside
+Ground truth follows docs/evaluation.md. For a receiver, a labelled **car** whose centre lies inside
 the detector's BEV range is a ground-truth box when at least ``min_points`` LiDAR returns hit it
 
 - from the receiver itself (``GroundTruth.OWN``: what a single vehicle can be asked to find), or

@@ -1,6 +1,6 @@
 """Training loop of the detector on simulated scenes and recorded datasets (``fcooper train``).
 
-Data: frame directories (DESIGN.md §4). By default ``train`` simulates them itself from the
+Data: frame directories (docs/formats.md). By default ``train`` simulates them itself from the
 train seeds of :mod:`fcooper.sim.splits` into ``OUT/data`` (once; an existing complete scene is
 reused), so a run needs nothing but this repository. ``frames_dirs`` adds a user's recorded
 dataset in any layout :func:`fcooper.frames.open_frames` reads (ours, KITTI, OPV2V, DAIR-V2X):

@@ -1,4 +1,4 @@
-"""Frozen detector configurations and the shipped presets (DESIGN.md §5).
+"""Frozen detector configurations and the shipped presets (docs/experiments.md, "The presets").
 
 One model definition, configured by a :class:`DetectorConfig`; every size that a layer needs is
 derived from it (grid size from range and voxel size, spatial channels from the middle layers),
@@ -51,7 +51,7 @@ class DetectorConfig:
     - middle: dense ``(B, C, nz, ny, nx)`` -> Conv3d layers ``middle`` -> reshape to
       ``(B, C' * nz', ny, nx)`` (the paper's 64 x 2 -> 128) -> optional Conv2d layers
       ``bev_middle`` -> spatial map ``(B, S, ny, nx)``, exactly 0 in BEV columns without a voxel
-      (so "missing = 0" holds for SFF, DESIGN.md §6);
+      (so "missing = 0" holds for SFF: docs/experiments.md, "The presets");
     - RPN: ``(B, S, ny, nx)`` -> score ``(B, A, ny/2, nx/2)`` and boxes ``(B, 7A, ny/2, nx/2)``
       (anchors every two voxels, as in VoxelNet: :data:`fcooper.model.rpn.RPN_STRIDE`).
     """
@@ -163,7 +163,7 @@ def _paper() -> DetectorConfig:
 
 
 def _lite() -> DetectorConfig:
-    """Sized for the 2-core CPU budgets of DESIGN.md §9 (measurements in docs/experiments.md).
+    """Sized for the 2-core CPU budgets (docs/benchmarks.md; measurements in docs/experiments.md).
 
     360 degrees around the vehicle (cooperation needs the sides and the back too), 0.5 m BEV
     cells, two 2 m z-layers, at most 8 points per voxel. A dense Conv3d over the grid costs 5x

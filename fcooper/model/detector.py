@@ -101,7 +101,7 @@ class Detector(nn.Module):
         """Middle layers over a batch of voxel tables -> spatial maps ``(B, S, ny, nx)``, exactly 0
         in the cells of BEV columns without a voxel: the map is as sparse as the cloud
         (BatchNorm's shift would otherwise give empty cells a constant non-zero vector), and
-        "missing = 0" holds for SFF (DESIGN.md §6)."""
+        "missing = 0" holds for SFF (docs/experiments.md, "The presets")."""
         grid_size = self.config.grid.grid_size
         dense = scatter_voxels([t.features for t in tables], [t.coords for t in tables], grid_size)
         spatial = self.middle(dense)

@@ -1,4 +1,4 @@
-"""Saving and loading detector weights with their manifest (DESIGN.md §5).
+"""Saving and loading detector weights with their manifest (presets: docs/experiments.md).
 
 A weights file ``NAME.pt`` holds ``{"preset": str, "config": str, "state_dict": {name: tensor}}``
 and nothing else, so it loads with ``torch.load(weights_only=True)``: no pickled code runs.

@@ -2,7 +2,7 @@
 
 A :class:`LidarModel` only describes a sensor; :func:`fcooper.sim.scan.scan` fires it into a
 :class:`~fcooper.sim.world.World`. Rays are expressed in the LiDAR frame (x forward, y left,
-z up, DESIGN.md §3) and ordered azimuth-major (all beams of one firing, then the next azimuth),
+z up, docs/formats.md) and ordered azimuth-major (all beams of one firing, then the next azimuth),
 the order a real spinning sensor emits its returns in.
 
 - **VLP-16** (the paper's Tom & Jerry cars): 16 beams evenly spaced from -15 deg to +15 deg (2 deg

@@ -40,7 +40,7 @@ another reflectivity (a car's random paint is ``PAINT.tinted(0.06)``).
 Vehicles are built in their own frame (x forward, y left, z up) from a lower body with a sloped
 hood, a narrower tapered cabin and wheels, then re-centred so that the mesh bounds are exactly
 ``[-l/2, l/2] x [-w/2, w/2] x [-h/2, h/2]``: the ground-truth box of a placed vehicle is its
-pose plus these bounds, so it encloses the mesh tightly (DESIGN.md §3 box convention).
+pose plus these bounds, so it encloses the mesh tightly (the box convention of docs/formats.md).
 Scenery meshes (buildings, trees, ...) are built directly in the world frame, solids with their
 triangles wound counter-clockwise seen from outside (outward normals).
 """

@@ -30,7 +30,8 @@ __all__ = ["DEFAULT_RADIUS_M", "LABEL_RADIUS_M", "Scenario"]
 #: the world: 120 m HDL-64E range plus the largest prop's half size.
 DEFAULT_RADIUS_M = 140.0
 #: Objects whose centre is this close to some connected vehicle get a label: the detection range
-#: of DESIGN.md §5 ([0, 70.4] x [-40, 40] m) reaches 81 m from the sensor.
+#: of the ``paper`` preset ([0, 70.4] x [-40, 40] m, docs/experiments.md) reaches 81 m from the
+#: sensor.
 LABEL_RADIUS_M = 90.0
 # The static layer covers this much more than needed, so it lasts until the fleet has moved as
 # far: a few steps on a road at 15 m/s, a whole parking-lot scene.

@@ -1,7 +1,7 @@
 """The run loop: scan every connected vehicle at every capture time, label, write a directory.
 
 :func:`simulate_frames` yields scene steps in memory (training generates scenes on the fly with
-it); :func:`simulate` writes them out as the frame directory of DESIGN.md §4. Capture ``k`` of
+it); :func:`simulate` writes them out as the frame directory of docs/formats.md. Capture ``k`` of
 every vehicle is at ``t = k / rate_hz`` on the shared scenario clock.
 
 Random streams (numpy ``SeedSequence`` entropy; no global RNG anywhere):

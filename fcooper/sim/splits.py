@@ -1,4 +1,4 @@
-"""Fixed, disjoint seed ranges for the train / val / test splits (DESIGN.md §10).
+"""Fixed, disjoint seed ranges for the train / val / test splits (docs/evaluation.md).
 
 =========  ================  =======
 split      seeds             scenes

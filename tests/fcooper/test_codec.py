@@ -1,4 +1,4 @@
-"""Wire format v1 (DESIGN.md §7): round trips, every limit, zip bombs, hostile bodies."""
+"""Wire format v1 (docs/formats.md): round trips, every limit, zip bombs, hostile bodies."""
 
 from __future__ import annotations
 

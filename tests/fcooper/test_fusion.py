@@ -1,4 +1,4 @@
-"""Fusion with hand-made voxel tables and BEV maps (paper §3.1-3.2, DESIGN.md §6)."""
+"""Fusion with hand-made voxel tables and BEV maps (paper §3.1-3.2; README.md, the seam)."""
 
 from __future__ import annotations
 

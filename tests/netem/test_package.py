@@ -1,5 +1,5 @@
 """netem's face: the docstring names its modules, ``__all__`` is what it offers, and it
-imports none of the other packages (DESIGN.md §2)."""
+imports none of the other packages (README.md, "Layout")."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Receiver ground truth (DESIGN.md §10): own vs cooperative rule, ignore boxes, frames."""
+"""Receiver ground truth (docs/evaluation.md): own vs cooperative rule, ignore boxes, frames."""
 
 from __future__ import annotations
 

@@ -1,0 +1,5 @@
+"""``python -m netem`` is the ``netem`` command."""
+
+from netem.cli import main
+
+main()
