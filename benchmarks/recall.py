@@ -9,10 +9,13 @@ itself), judged against its own ground truth (cars with >= 5 of its own hits). S
   hedges; a scenario the recipe may train on);
 - **corridor**: the corridor, never in any training set (2-3 lanes each way, parking lanes,
   other seeds: the last test seeds), with the LiDAR at 1.73 m (KITTI's) and at each of
-  MOUNTS (m): the **validation family**;
+  MOUNTS (m): the **validation family**; at each of MOUNTS also *levelled*, each cloud moved
+  to the detector's convention by the ground plane fitted in it (fcooper.mounting, what
+  ``vehicle-client --mounting auto`` does); and the 1.73 m corridor as rigs pitched and raised
+  by TILTS (``deg:m``) would record it, as recorded and levelled;
 - **real KITTI**: the 14 labelled HDL-64E frames of ``--real`` (the KITTI training frames you
   have, outside the repository; licence CC BY-NC-SA: read, never copied; skipped with a line
-  saying so where absent), the labelled camera view only.
+  saying so where absent), the labelled camera view only; and the same levelled.
 
 Per set and weights: AP@0.7 and AP@0.5 (rotated BEV, near < 20 m and all), false positives per
 frame at score >= 0.5 (matching no car at BEV IoU 0.5; ignore boxes and, on KITTI, detections
@@ -29,7 +32,7 @@ Writes benchmarks/results/recall.{md,json}. Run: ``python benchmarks/recall.py``
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -38,7 +41,8 @@ import numpy as np
 from fcooper.cooperative import CooperativeDetector
 from fcooper.edge import FusionSettings
 from fcooper.footprint import DEFAULT_FOOTPRINT, on_footprint
-from fcooper.frames import open_frames
+from fcooper.frames import Frame, open_frames
+from fcooper.geometry import invert
 from fcooper.lab.datasets import DataSpec, SceneSet, default_data_root, labelled_samples, scene_set
 from fcooper.lab.evaluate import (
     EvalFrame,
@@ -58,6 +62,7 @@ from fcooper.lab.machine import (
 from fcooper.lab.recall import CarRecord, car_records, parked_ids, recall_table
 from fcooper.lab.samples import GroundTruth, Sample
 from fcooper.model.weights import SHIPPED_WEIGHTS, display_path, load_detector
+from fcooper.mounting import SENSOR_HEIGHT_M, Mounting, auto_level, levelling, move_frame
 from fcooper.sim import SimConfig, simulate, split_seeds
 
 # --- configuration -------------------------------------------------------------------------
@@ -65,6 +70,7 @@ WEIGHTS = str(SHIPPED_WEIGHTS)  # comma-separated weights files
 SCENES = 2  # per scenario and sensor
 FRAMES = 2
 MOUNTS = "1.95"  # other LiDAR heights of the corridor family (m), comma-separated
+TILTS = "4:0.4,-4:-0.4"  # rigs pitched (deg, nose down) and raised (m): the corridor re-mounted
 MIN_POINTS = 5
 MIN_SCORE = 0.5
 REAL = Path(__file__).resolve().parents[2] / "shared" / "realdata" / "kitti" / "training"
@@ -76,9 +82,29 @@ LOG = StepLog("recall")
 TRUTH = "gt"
 
 
-def _corridor(data: Path, scenes: int, frames: int, mount: float | None, grid: Any) -> SceneSet:
+def _remounted(pitch_deg: float, raise_m: float, level: bool) -> Callable[[Frame], Frame]:
+    """The level cloud as a rig pitched ``pitch_deg`` and raised ``raise_m`` records it; with
+    ``level``, then levelled by the ground fitted in it (what the vehicle does)."""
+    rig = invert(levelling(Mounting(SENSOR_HEIGHT_M + raise_m, math.radians(pitch_deg))))
+
+    def transform(frame: Frame) -> Frame:
+        seen = move_frame(frame, rig)
+        return auto_level(seen) if level else seen
+
+    return transform
+
+
+def _corridor(
+    data: Path,
+    scenes: int,
+    frames: int,
+    mount: float | None,
+    grid: Any,
+    transform: Callable[[Frame], Frame] | None = None,
+) -> SceneSet:
     """The corridor family: scenes from the end of the test seeds, 3 connected cars, the
-    LiDAR ``mount`` m above the ground (None: 1.73 m)."""
+    LiDAR ``mount`` m above the ground (None: 1.73 m), each cloud through ``transform``
+    (None: as simulated)."""
     seeds = split_seeds("test")
     sources = []
     for j in range(scenes):
@@ -90,6 +116,7 @@ def _corridor(data: Path, scenes: int, frames: int, mount: float | None, grid: A
                 LOG(f"simulate {target.name}")
                 simulate(config, target, overwrite=True)
             sources.append(open_frames(target))
+            sources[-1].frame_transform = transform
     return SceneSet(sources, grid, MIN_POINTS, GroundTruth.OWN)
 
 
@@ -167,8 +194,8 @@ def _parked(samples: SceneSet) -> dict[str, set[str] | None]:
 
 def main() -> None:
     args = benchmark_options(
-        __doc__, OUT, weights=WEIGHTS, scenes=SCENES, frames=FRAMES, mounts=MOUNTS, data=DATA,
-        real=REAL,
+        __doc__, OUT, weights=WEIGHTS, scenes=SCENES, frames=FRAMES, mounts=MOUNTS, tilts=TILTS,
+        data=DATA, real=REAL,
     )  # fmt: skip
     paths = [Path(w.strip()) for w in str(args.weights).split(",") if w.strip()]
     loaded = [load_detector(p) for p in paths]
@@ -185,9 +212,23 @@ def main() -> None:
     for mount in (None, *(float(m) for m in str(args.mounts).split(",") if m.strip())):
         label = f"corridor {1.73 if mount is None else mount:g} m"
         sets[label] = _corridor(args.data, args.scenes, args.frames, mount, grid)
+        if mount is not None:  # the vehicle levels its cloud (fcooper.mounting, --mounting auto)
+            sets[f"{label}, levelled"] = _corridor(
+                args.data, args.scenes, args.frames, mount, grid, auto_level
+            )
+    for tilt in (t for t in str(args.tilts).split(",") if t.strip()):
+        pitch, raise_m = (float(v) for v in tilt.split(":"))
+        for level in (False, True):
+            label = f"corridor pitched {pitch:g} deg, raised {raise_m:g} m" + (
+                ", levelled" if level else ""
+            )
+            sets[label] = _corridor(
+                args.data, args.scenes, args.frames, None, grid, _remounted(pitch, raise_m, level)
+            )
     real = Path(args.real)
     if real.is_dir():
         sets["real KITTI"] = labelled_samples(real, grid, MIN_POINTS)
+        sets["real KITTI, levelled"] = labelled_samples(real, grid, MIN_POINTS, "auto")
         real_note = f"Real: {len(sets['real KITTI'])} KITTI frames (labelled camera view only)."
     else:
         real_note = f"Real: no frames at `{'/'.join(real.parts[-3:])}` (absent here)."
@@ -228,10 +269,10 @@ def _markdown(rows: list[dict[str, Any]], paths: list[Path], args: Any, note: st
             + f" | {r['fp_per_frame']:.2f} | {cell(100 * r['recall_05'], '.1f')} | "
             f"{cell(100 * r['recall_07'], '.1f')} | {r['self_per_frame']:.2f} |"
         )
-    real = [r for r in rows if r["set"] == "real KITTI"]
+    real = [r for r in rows if r["set"].startswith("real KITTI")]
     if real:
         lines += ["", "Real KITTI, detections at score >= 0.5 outside the labelled view per "
-                  "frame: " + ", ".join(f"{r['weights']} {r['outside_per_frame']:.1f}"
+                  "frame: " + ", ".join(f"{r['set']}, {r['weights']} {r['outside_per_frame']:.1f}"
                                         for r in real) + "."]  # fmt: skip
     lines += ["", "## Recall by what the car is (recall@0.5 in %, cars in brackets)"]
     for name in dict.fromkeys(r["set"] for r in rows):

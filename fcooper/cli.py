@@ -26,6 +26,7 @@ from rich.text import Text
 
 from fcooper.errors import ConfigError, FCooperError, FrameError
 from fcooper.heap import retain_freed_memory
+from fcooper.mounting import MOUNTING_HELP, leveller
 
 __all__ = ["app", "main", "option_message", "version_option"]
 
@@ -413,10 +414,12 @@ def evaluate(
     min_points: Annotated[
         int | None, typer.Option(help="Hits for a car to be ground truth.")
     ] = None,
+    mounting: Annotated[str, typer.Option(help=MOUNTING_HELP + " Frame directories only.")] = "off",
     threads: ThreadsOption = None,
 ) -> None:
     """AP@0.7 / @0.5 (BEV and 3D), near/far, per scenario and sensor (docs/evaluation.md), and
     false positives per frame at score >= 0.5; on a simulated split or on frame directories."""
+    leveller(mounting)  # a bad value is answered before torch loads
     # --frames N: captures per scene; --frames DIR: a directory (a value that is no integer).
     counts = [int(v) for v in frames or () if v.strip().isdigit()]
     directories = [Path(v) for v in frames or () if not v.strip().isdigit()]
@@ -442,6 +445,7 @@ def evaluate(
                 min_points=min_points,
                 progress=_advance,
                 command=_command_line(),
+                mounting=mounting,
             )
         else:
             report = run_evaluation(

@@ -114,7 +114,7 @@ class Runs:
             "channels": tiny,
             "payload": (*tiny, "--real", absent),
             "domain": (*tiny, "--real", absent),
-            "recall": (*tiny, "--real", absent, "--mounts", ""),
+            "recall": (*tiny, "--real", absent, "--mounts", "", "--tilts", "4:0.4"),
             "realism": (*tiny, "--real", absent),
             "edge_speed": ("--repeats", "2"),
             "detector_speed": ("--presets", "lite", "--repeats", "2"),
@@ -319,7 +319,11 @@ def test_domain(runs: Runs) -> None:
 def test_recall(runs: Runs) -> None:
     results, out = runs.bench("recall")
     rows = {r["set"]: r for r in out["rows"]}
-    assert set(rows) == {"test split", "residential", "corridor 1.73 m"}  # no real frames here
+    tilted = "corridor pitched 4 deg, raised 0.4 m"
+    assert set(rows) == {  # no real frames here
+        "test split", "residential", "corridor 1.73 m", tilted, f"{tilted}, levelled"
+    }  # fmt: skip
+    assert rows[tilted]["cars"] > 0 and rows[f"{tilted}, levelled"]["cars"] > 0
     for r in rows.values():
         assert r["frames"] > 0 and r["fp_per_frame"] >= 0 and r["self_per_frame"] >= 0
         assert 0 <= r["recall_07"] <= r["recall_05"] <= 1

@@ -27,6 +27,7 @@ from rich.text import Text
 from fcooper.cli import version_option
 from fcooper.errors import ConfigError, FCooperError, FrameError
 from fcooper.heap import retain_freed_memory
+from fcooper.mounting import MOUNTING_HELP, leveller
 
 __all__ = ["EXIT_CODES", "app", "main"]
 
@@ -129,6 +130,7 @@ def replay(
             "[default: the directory's recorded pose-noise sigmas, else none].",
         ),
     ] = None,
+    mounting: Annotated[str, typer.Option(help=MOUNTING_HELP)] = "off",
     timeout: Annotated[float, typer.Option(help="Seconds to wait for one answer.")] = 10.0,
     retries: Annotated[
         int, typer.Option(help="Retries of a frame on 429/503 or a connection reset.")
@@ -179,6 +181,7 @@ def _replay(
     precompute: bool,
     clock: str,
     pose_sigma: str | None,
+    mounting: str,
     timeout: float,
     retries: int,
     outage: float,
@@ -194,6 +197,7 @@ def _replay(
         raise FrameError(frames, "no such directory")
     if not server.startswith(("http://", "https://")):
         raise ConfigError(f"server must be an http:// or https:// URL, got {server!r}")
+    leveller(mounting)
     import torch
 
     from vehicle_client.config import (
@@ -229,6 +233,7 @@ def _replay(
         precompute=precompute,
         clock=clock,
         pose_sigma=parse_pose_sigma(pose_sigma),
+        mounting=mounting,
         timeout_s=timeout,
         retries=retries,
         outage_s=outage,

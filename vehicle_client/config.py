@@ -15,6 +15,7 @@ from pathlib import Path
 
 from fcooper.codec import COMPRESSIONS, DTYPES
 from fcooper.errors import ConfigError
+from fcooper.mounting import leveller
 
 __all__ = [
     "KIND_OF_MODE",
@@ -115,6 +116,8 @@ class ClientConfig:
     clock:         ``wall``: capture time = the wall-clock instant of the capture (a GPS
                    clock; re-runs against one edge keep time moving forward); ``scene``: the
                    times recorded in the directory.
+    mounting:      how each cloud is levelled before voxelising (:func:`fcooper.mounting.leveller`:
+                   ``off``, ``auto``, or ``HEIGHT[,PITCH,ROLL]`` from the rig's calibration).
     pose_sigma:    the GPS/IMU accuracy (metres, degrees) sent with every pose, for the edge's
                    pose gate; None: each frame's recorded pose-noise sigmas where the
                    directory has them (simulated scenes), else none.
@@ -148,8 +151,10 @@ class ClientConfig:
     outage_s: float = 30.0
     weights: Path | None = None
     pose_sigma: tuple[float, float] | None = None
+    mounting: str = "off"
 
     def __post_init__(self) -> None:
+        leveller(self.mounting)  # ConfigError naming the field for a bad value
         if self.mode not in MODES:
             raise ConfigError(f"mode must be one of {', '.join(MODES)}, got {self.mode!r}")
         if self.channels is not None and self.mode != "sff":

@@ -31,6 +31,7 @@ from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 from fcooper.errors import ConfigError, FCooperError
 from fcooper.frames import FrameSource, open_frames
 from fcooper.model.weights import SHIPPED_WEIGHTS, LoadedWeights, display_path, load_detector
+from fcooper.mounting import leveller
 from fcooper.vehicle import extract
 from vehicle_client.config import ClientConfig
 from vehicle_client.errors import ClientError, NegotiationError, UnreachableError
@@ -127,6 +128,7 @@ def prepare(
 ) -> Session:
     """Check everything a run needs; raises :class:`FCooperError` subclasses naming the fault."""
     source = open_frames(config.frames)
+    source.frame_transform = leveller(config.mounting)  # the vehicle levels before it extracts
     vehicles, indices = _select(source, config)
     keys = (
         {}
@@ -290,6 +292,7 @@ def _report(
             "clock": c.clock,
             "precompute": c.precompute,
             "signed": bool(session.keys),
+            "mounting": c.mounting,
         },
         "link": {"profile": session.link.profile, "shaped": session.link.shaped, "seed": c.seed},
         "vehicles": list(session.vehicles),

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import logging
 from abc import ABC, abstractmethod
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
 
 from fcooper.errors import FrameError
@@ -32,6 +32,10 @@ class FrameSource(ABC):
     Subclasses pass the index table to ``__init__`` and implement :meth:`_read` and
     :meth:`labels`; layouts whose labels cover only part of the scene override :meth:`view`.
 
+    :attr:`frame_transform`, when set, is applied to every frame read (the mounting's
+    levelling, :func:`fcooper.mounting.leveller`: points and pose move together, so labels and
+    alignment stay exact).
+
     The receiver's own car: where a layout labels its connected vehicles, the label whose id
     equals a vehicle id is that vehicle's car (our layout; OPV2V, whose CAV ids are CARLA actor
     ids), and a warning is logged once per vehicle when no label matches it. KITTI and
@@ -44,6 +48,7 @@ class FrameSource(ABC):
     root: Path
     scene: SceneInfo
     vehicle_ids: tuple[str, ...]
+    frame_transform: Callable[[Frame], Frame] | None = None
 
     def __init__(self, root: Path, scene: SceneInfo, frames: Mapping[str, Iterable[int]]) -> None:
         self.root = root
@@ -75,13 +80,18 @@ class FrameSource(ABC):
         self._check_vehicle(vehicle_id)
         if index not in self._members[vehicle_id]:
             raise FrameError(self.root, f"vehicle {vehicle_id!r} has no frame {index}")
-        return self._read(vehicle_id, index)
+        return self._transformed(self._read(vehicle_id, index))
 
     def frames_at(self, index: int) -> dict[str, Frame]:
         """Every vehicle's frame with this index, keyed by vehicle id (sorted; maybe empty)."""
         return {
-            vid: self._read(vid, index) for vid in self.vehicle_ids if index in self._members[vid]
+            vid: self._transformed(self._read(vid, index))
+            for vid in self.vehicle_ids
+            if index in self._members[vid]
         }
+
+    def _transformed(self, frame: Frame) -> Frame:
+        return frame if self.frame_transform is None else self.frame_transform(frame)
 
     @abstractmethod
     def labels(self, index: int) -> list[Label] | None:

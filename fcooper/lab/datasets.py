@@ -32,6 +32,7 @@ from pathlib import Path
 from fcooper.errors import ConfigError
 from fcooper.frames import FrameSource, open_frames
 from fcooper.lab.samples import GroundTruth, Sample, make_samples
+from fcooper.mounting import leveller
 from fcooper.sim import (
     LIDARS,
     SCENARIOS,
@@ -241,7 +242,12 @@ def split_captures(source: FrameSource, val_share: float) -> tuple[list[int], li
     return labelled[:-n_val], labelled[-n_val:]
 
 
-def labelled_samples(path: Path, grid: VoxelGrid, min_points: int) -> list[Sample]:
+def labelled_samples(
+    path: Path, grid: VoxelGrid, min_points: int, mounting: str = "off"
+) -> list[Sample]:
     """Every labelled receiver sample of the recorded frame directory ``path`` (any layout
-    :func:`fcooper.frames.open_frames` reads, e.g. KITTI), cooperative ground truth."""
-    return list(SceneSet([open_frames(path)], grid, min_points, GroundTruth.COOPERATIVE, True))
+    :func:`fcooper.frames.open_frames` reads, e.g. KITTI), cooperative ground truth; each cloud
+    levelled by ``mounting`` first (:func:`fcooper.mounting.leveller`)."""
+    source = open_frames(path)
+    source.frame_transform = leveller(mounting)
+    return list(SceneSet([source], grid, min_points, GroundTruth.COOPERATIVE, True))

@@ -31,6 +31,7 @@ from fcooper.lab.inspection import DEFAULT_MIN_POINTS
 from fcooper.lab.machine import cell, machine_info
 from fcooper.lab.samples import GroundTruth
 from fcooper.model.weights import display_path, load_detector
+from fcooper.mounting import leveller
 
 __all__ = [
     "EvalProgress",
@@ -335,9 +336,12 @@ def run_frames_evaluation(
     min_points: int | None = None,
     progress: EvalProgress | None = None,
     command: str = "",
+    mounting: str = "off",
 ) -> EvalReport:
     """The protocol on labelled frame directories (any layout :func:`fcooper.frames.open_frames`
     reads): every labelled capture, every vehicle of it a receiver, the rest its neighbours.
+    ``mounting`` levels every cloud first (:func:`fcooper.mounting.leveller`: ``off``,
+    ``auto`` or a calibration), as a vehicle does before it voxelises.
 
     Groups: scenario ``recorded`` (or the scene's own) x the directory's sensor name. Where a
     layout labels only a camera's view (KITTI, DAIR-V2X), detections are judged inside it only.
@@ -348,7 +352,10 @@ def run_frames_evaluation(
     _check_fusions(fusions)
     if not directories:
         raise ConfigError("frames: give at least one frame directory")
+    transform = leveller(mounting)
     sources = [open_frames(d) for d in directories]
+    for source in sources:
+        source.frame_transform = transform
     loaded = load_detector(weights)
     grid = loaded.detector.config.grid
     threshold = DEFAULT_MIN_POINTS if min_points is None else min_points
@@ -369,6 +376,7 @@ def run_frames_evaluation(
         "min_points": threshold,
         "scenes": own.describe(),
         "evaluated_region": "; ".join(regions),
+        "mounting": mounting,
         "machine": machine_info(),
         "command": command,
     }

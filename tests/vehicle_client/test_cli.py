@@ -34,10 +34,13 @@ def test_a_fleet_is_replayed_and_fused(
     args = ["--frames", str(fleet.scene), "--server", edge, "--keys-dir", str(fleet.keys)]
     # 1 Hz, the rate a fleet uploads at: at 2 Hz a capture whose vehicle was still waiting for
     # its previous answer (1-1.6 s on a box whose other core was busy) was dropped.
-    result = run_client(*args, "--link", link, "--rate", "1", "--report", str(out))
+    # the ideal link's run levels each cloud first (a level simulated rig: about unchanged)
+    mounting = ["--mounting", "auto"] if link == "ideal" else []
+    result = run_client(*args, "--link", link, "--rate", "1", "--report", str(out), *mounting)
     assert result.returncode == 0, result.stderr + result.stdout
     report = _report(out)
     assert report["outcome"] == "ok" and report["vehicles"] == ["car0", "car1", "car2"]
+    assert report["options"]["mounting"] == ("auto" if mounting else "off")
     frames = report["frames"]
     assert len(frames) == 6 and {f["status"] for f in frames} == {"ok"}
     # Capture 1: every vehicle knows the others from capture 0, so the edge waits for them
@@ -143,6 +146,7 @@ def test_keygen_writes_a_pair_and_says_how_to_enrol_it(
         (["--frames", ".", "--server", "h:1"], 1, ["--server", "http://"]),
         (["--frames", ".", "--server", "http://h", "--pose-sigma", "0.2"], 1, ["--pose-sigma"]),
         (["--frames", ".", "--server", "http://h", "--pose-sigma=-1,0"], 1, ["--pose-sigma"]),
+        (["--frames", ".", "--server", "http://h", "--mounting", "tilted"], 1, ["--mounting"]),
         (["keygen", "car 7", "--out", "k"], 2, ["VEHICLE_ID"]),
     ],
 )
