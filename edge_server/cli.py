@@ -154,7 +154,7 @@ def enroll(
     keyfile: Annotated[Path, typer.Argument(help="Its PEM public key (vehicle-client keygen).")],
     keys_dir: Annotated[
         Path | None,
-        typer.Option(help="Where the edge reads keys [default: $FCOOPER_EDGE_KEYS_DIR]."),
+        typer.Option(help="Where the edge reads keys (default: $FCOOPER_EDGE_KEYS_DIR)."),
     ] = None,
 ) -> None:
     """Enrol a vehicle's public key: the edge then accepts frames it signs (no restart)."""

@@ -77,8 +77,8 @@ def replay(
         bool | None,
         typer.Option(
             "--foreground/--no-foreground",
-            help="VFF/SFF: send only the cells near the car's own RPN hits [default: on for "
-            "vff and sff].",
+            help="VFF/SFF: send only the cells near the car's own RPN hits (default: on for "
+            "vff and sff).",
             show_default=False,
         ),
     ] = None,
@@ -86,7 +86,7 @@ def replay(
     dtype: Annotated[str, typer.Option(help="Feature encoding: f32 | f16 | u8.")] = "u8",
     rate: Annotated[
         float | None,
-        typer.Option(help="Captures per second [default: the directory's rate_hz, 1 Hz]."),
+        typer.Option(help="Captures per second (default: the directory's rate_hz, 1 Hz)."),
     ] = None,
     link: Annotated[
         str,
@@ -127,7 +127,7 @@ def replay(
         typer.Option(
             metavar="M,DEG",
             help="GPS/IMU accuracy sent with each pose, for the edge's pose gate "
-            "[default: the directory's recorded pose-noise sigmas, else none].",
+            "(default: the directory's recorded pose-noise sigmas, else none).",
         ),
     ] = None,
     mounting: Annotated[str, typer.Option(help=MOUNTING_HELP)] = "off",
@@ -143,7 +143,7 @@ def replay(
         ),
     ] = 30.0,
     weights: Annotated[
-        Path | None, typer.Option(help="Detector weights [default: the shipped lite weights].")
+        Path | None, typer.Option(help="Detector weights (default: the shipped lite weights).")
     ] = None,
     torch_threads: Annotated[int, typer.Option(help="torch CPU threads for extraction.")] = 1,
     live: Annotated[bool, typer.Option(help="Show the live fleet table.")] = True,
