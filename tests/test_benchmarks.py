@@ -379,13 +379,17 @@ def test_train_recipe_smoke(runs: Runs) -> None:
     assert len(manifest["channel_ranking"]) == 64
     assert len(manifest["feature_bounds"]["voxel"]) == 32 and manifest["feature_bounds"]["samples"]
     assert "--fusion" in manifest["command"] and manifest["train"]["hard_negatives"] == 128
-    stage1 = manifest["init_weights"]  # stage 1's record nests inside the fused stage's
+    assert "residential" in manifest["train"]["scenarios"] and not manifest["train"]["height_aug"]
+    stage2 = manifest["init_weights"]  # each stage's record nests inside the next one's
+    assert "lite2" in stage2["file"] and "--fusion" in stage2["command"]
+    assert "residential" not in stage2["command"]
+    stage1 = stage2["init_weights"]
     assert "lite1" in stage1["file"] and "--init-weights" not in stage1["command"]  # scratch
     shipped = out / "ship" / "model.pt"
     copy = json.loads(shipped.with_suffix(".json").read_text())
     assert copy == {**manifest, "file": "model.pt"}
     assert copy["sha256"] == file_sha256(shipped)
-    assert again.returncode == 0 and again.stdout.count("done already") == 3  # nothing redone
+    assert again.returncode == 0 and again.stdout.count("done already") == 4  # nothing redone
 
 
 def test_domain_sorts_false_positives_by_what_lies_under_them() -> None:
