@@ -194,10 +194,10 @@ def _verdicts(rows: list[dict[str, Any]]) -> list[str]:
         )
     for r in rows:
         if r["data"] == "real KITTI" and r["variant"] == "as recorded" and r["lidar"] == "all":
-            ok = r["fp_per_frame"] <= 2.0
+            ok = r["fp_per_frame"] <= 1.0
             out.append(
-                f"- real KITTI, labelled camera view: {r['fp_per_frame']:.1f} false positives per "
-                f"frame at score >= {MIN_SCORE} (budget <= 2) — {'met' if ok else '**missed**'}"
+                f"- real KITTI, labelled camera view: {r['fp_per_frame']:.2f} false positives per "
+                f"frame at score >= {MIN_SCORE} (budget <= 1) — {'met' if ok else '**missed**'}"
             )
     return out
 

@@ -27,7 +27,7 @@ from rich.text import Text
 from fcooper.cli import version_option
 from fcooper.errors import ConfigError, FCooperError, FrameError
 from fcooper.heap import retain_freed_memory
-from fcooper.mounting import MOUNTING_HELP, leveller
+from fcooper.mounting import MOUNTING_HELP
 
 __all__ = ["EXIT_CODES", "app", "main"]
 
@@ -195,21 +195,13 @@ def _replay(
     # ClientConfig and the reader check the rest, and these again.
     if not frames.is_dir():
         raise FrameError(frames, "no such directory")
-    if not server.startswith(("http://", "https://")):
-        raise ConfigError(f"server must be an http:// or https:// URL, got {server!r}")
-    leveller(mounting)
-    import torch
-
     from vehicle_client.config import (
         ClientConfig,
         channel_ranking,
         parse_channels,
         parse_pose_sigma,
     )
-    from vehicle_client.render import fleet_table, frame_line, report_tables
-    from vehicle_client.session import prepare, run, write_report
 
-    torch.set_num_threads(max(1, torch_threads))
     ranking = channel_ranking(weights) if channels and channels.strip().startswith("top") else None
     config = ClientConfig(
         frames=frames,
@@ -238,7 +230,13 @@ def _replay(
         retries=retries,
         outage_s=outage,
         weights=weights,
-    )
+    )  # every value checked here, before torch loads: a bad option is answered at once
+    import torch
+
+    from vehicle_client.render import fleet_table, frame_line, report_tables
+    from vehicle_client.session import prepare, run, write_report
+
+    torch.set_num_threads(max(1, torch_threads))
     if allow_unsigned:
         err_console.print(
             "[bold red]warning:[/] sending UNSIGNED frames (--allow-unsigned): only an edge "

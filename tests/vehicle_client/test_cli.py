@@ -170,8 +170,12 @@ def test_bad_invocations_are_one_line(
     [
         ["--frames", "/nowhere", "--server", "http://127.0.0.1:1"],
         ["--frames", ".", "--server", "h:1"],
+        ["--frames", ".", "--server", "http://h", "--mode", "fast"],
+        ["--frames", ".", "--server", "http://h", "--rate", "0"],
+        ["--frames", ".", "--server", "http://h", "--dtype", "f8"],
+        ["--frames", ".", "--server", "http://h", "--mounting", "tilted"],
     ],
-    ids=["no-frames", "bad-server"],
+    ids=["no-frames", "bad-server", "bad-mode", "bad-rate", "bad-dtype", "bad-mounting"],
 )
 def test_argument_errors_come_before_torch_loads(args: list[str]) -> None:
     """The common mistakes are answered in a fraction of a second: torch is not imported."""
@@ -286,3 +290,11 @@ def test_an_incomplete_run_says_why_in_one_line() -> None:
     line = _incomplete_line(records, 10.0)
     assert line.startswith("incomplete: 2 of 5 captures answered; 2 dropped: ")
     assert "1 / 10 Hz" in line and "--rate 1" in line and "1 timeout: no answer" in line
+
+
+def test_the_options_vocabularies_are_the_codecs() -> None:
+    """vehicle_client.config repeats the codec's vocabularies to check options without torch."""
+    from fcooper.codec import COMPRESSIONS, DTYPES
+    from vehicle_client import config
+
+    assert config._COMPRESSIONS == COMPRESSIONS and config._DTYPES == DTYPES
