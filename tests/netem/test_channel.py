@@ -59,11 +59,18 @@ async def test_uplink_and_downlink_share_one_half_duplex_medium() -> None:
 async def test_late_wakeups_do_not_accumulate() -> None:
     """Many small transfers in a row take the modelled sum, not sum + n x sleep overshoot."""
     channel = SharedChannel(get_profile("nr-v2x"), 3)
-    start = time.monotonic()
-    ts = [await channel.transmit(1_000, sender="car0") for _ in range(20)]
     # Each await resumes after the delivery timer: the wall time can only exceed the sum of
-    # the transfers by the event loop's wake-up latency, which is small per transfer.
-    assert time.monotonic() - start == pytest.approx(sum(t.total_s for t in ts), abs=0.03)
+    # the transfers by the event loop's wake-up latency, which is small per transfer. A busy
+    # moment of the box can add one late wake-up (52 ms once, in a clean-clone CI run):
+    # accumulation fails every try, a busy moment one, so this too gets three.
+    overshoots = []
+    for _ in range(3):
+        start = time.monotonic()
+        ts = [await channel.transmit(1_000, sender="car0") for _ in range(20)]
+        overshoots.append(abs(time.monotonic() - start - sum(t.total_s for t in ts)))
+        if overshoots[-1] <= 0.03:
+            break
+    assert min(overshoots) <= 0.03, overshoots
     # 1000 deliveries, each a wake-up: accumulated overshoot would be 1000 x 0.1-1 ms, far past
     # the margin, which leaves room for one late wake-up on a busy 2-core box (13 ms seen: the
     # 10 ms margin failed 1 run in 13). A burst while the box is busy with something else can
