@@ -127,7 +127,9 @@ class EdgeMetrics:
         self.active = Gauge("fcooper_active_vehicles", "Vehicles in the store.", registry=r)
         self.queue_depth = Gauge("fcooper_queue_depth", "Fusions waiting for a worker.", registry=r)
         self.in_flight = Gauge(
-            "fcooper_in_flight_requests", "Frame requests being handled.", registry=r
+            "fcooper_in_flight_requests",
+            "Verified frames being decoded and stored (per receiver: until answered).",
+            registry=r,
         )
         self.store_bytes = Gauge("fcooper_store_bytes", "Decoded bytes stored.", registry=r)
         self.store_max_bytes = Gauge(

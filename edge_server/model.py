@@ -38,7 +38,8 @@ _INT64 = 8
 class MemoryBudget:
     """Upper bounds in bytes on what the edge holds at once (shown in ``GET /v1/info``).
 
-    bodies:   ``max_in_flight`` request bodies of at most ``max_body_bytes`` each;
+    bodies:   ``max_in_flight`` request bodies of at most ``max_body_bytes`` each (in area
+              fusion a request lets its body go once its frame is stored);
     decoding: ``decode_workers`` x (the inflated map + msgpack's copies of its bins + the
               decoded arrays, twice for the conversions that pass through a copy);
     store:    ``max_store_bytes`` of decoded frames;

@@ -45,11 +45,12 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import math
 import time
 from collections.abc import AsyncIterator, Callable, Coroutine
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import asynccontextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import partial
 from typing import Any, cast
 
@@ -89,12 +90,13 @@ log = logging.getLogger(__name__)
 _DECIMALS = 4
 
 
-@dataclass(frozen=True)
+@dataclass
 class Upload:
     """One request as the router read it, nothing verified yet but the key's enrolment: the
-    claim from its headers, the sender's key (None when unsigned), the body as received, its
-    compression, when the request began and when its body was in (``time.perf_counter``:
-    between the two the body came over the network, radio included)."""
+    claim from its headers, the sender's key (None when unsigned), the body as received (let
+    go once its frame is stored in area fusion: ``size`` keeps its length), its compression,
+    when the request began and when its body was in (``time.perf_counter``: between the two
+    the body came over the network, radio included)."""
 
     claim: Claim
     key: Ed25519PublicKey | None
@@ -102,6 +104,10 @@ class Upload:
     compression: str
     started: float
     received: float
+    size: int = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.size = len(self.body)
 
 
 def fusion_settings(settings: EdgeSettings) -> FusionSettings:
@@ -176,6 +182,8 @@ class FramePipeline:
         self.board = SlotBoard()
         self._decoder = ThreadPoolExecutor(settings.decode_workers, "fcooper-decode")
         self.in_flight = 0
+        # Vehicle id -> capture time of its upload whose body is in and not yet stored or refused.
+        self._inside: dict[str, float] = {}
         self._updates: dict[str, asyncio.Event] = {}  # readers waiting for new detections
         self._publishing: set[asyncio.Task[None]] = set()  # answers on their way to Redis
         self._mirroring: dict[str, asyncio.Task[None]] = {}  # per vehicle, its latest message
@@ -236,22 +244,57 @@ class FramePipeline:
         self.auth.check(upload.claim)
 
     @asynccontextmanager
-    async def admit(self, claim: Claim) -> AsyncIterator[None]:
+    async def inside(self, claim: Claim) -> AsyncIterator[None]:
+        """While an upload whose body is in is verified, decoded and stored (then answered):
+        past ``slot_wait``, its slot's requests wait for it a while longer
+        (:meth:`_wait_for_slot`), since it has reached the edge and only the edge's own work
+        holds it. Refused, it wakes them at once."""
+        self._inside[claim.vehicle_id] = claim.t
+        try:
+            yield
+        except BaseException:
+            self._left(claim)
+            with contextlib.suppress(asyncio.CancelledError):
+                await self.board.arrived()
+            raise
+        finally:
+            self._left(claim)
+
+    def _left(self, claim: Claim) -> None:
+        if self._inside.get(claim.vehicle_id) == claim.t:  # not its next upload's
+            del self._inside[claim.vehicle_id]
+
+    @asynccontextmanager
+    async def admit(self, claim: Claim) -> AsyncIterator[Callable[[], None]]:
         """For a verified frame: hold one of ``max_in_flight`` places, refusing at once when
         none is free, the inference queue is full, the requests already in flight are more
         fusions than ``max_queue_wait`` seconds of work (:meth:`precheck`), or the vehicle
-        has no rate token."""
+        has no rate token. Yields what gives the place up before the end (:meth:`handle`)."""
         self.precheck(claim)
         self.rate.check(claim.vehicle_id)
         self.in_flight += 1
-        try:
-            yield
-        finally:
-            self.in_flight -= 1
+        held = True
 
-    async def handle(self, upload: Upload) -> FrameResult:
+        def release() -> None:
+            nonlocal held
+            if held:
+                held = False
+                self.in_flight -= 1
+
+        try:
+            yield release
+        finally:
+            release()
+
+    async def handle(
+        self, upload: Upload, release: Callable[[], None] | None = None
+    ) -> FrameResult:
         """Steps 1-5 of the module docstring for a frame :meth:`verify` passed; raises the
-        errors that :mod:`edge_server.errors` maps to statuses."""
+        errors that :mod:`edge_server.errors` maps to statuses. In area fusion, once the frame
+        is stored the request lets its body go and gives its place in flight up (``release``,
+        from :meth:`admit`): waiting for its slot's pass, shared with the slot's other
+        uploads, it holds neither memory nor compute of its own, and a slot of more vehicles
+        than ``max_in_flight`` is taken whole."""
         claim = upload.claim
         self.auth.check(claim)  # again: another copy may have been taken while this one waited
         # A token only for a frame that is neither forged nor replayed: nobody else can spend
@@ -264,6 +307,9 @@ class FramePipeline:
             self.auth.rollback(claim, before)
             raise
         self._count_frame(frame, upload)
+        if self.area is not None and release is not None:
+            upload.body = b""
+            release()
         await self.board.arrived()
         if self.area is None:
             for entry in self.store.all():  # the earlier vehicles of this slot that missed it
@@ -286,7 +332,7 @@ class FramePipeline:
         seconds["total"] = time.perf_counter() - upload.started
         answer = _result(frame, result, seconds)
         self._count_result(result, seconds)
-        self.metrics.recent.record(answer, len(upload.body), frame.kind)
+        self.metrics.recent.record(answer, upload.size, frame.kind)
         if self.area is None and self._set_detections(frame.vehicle_id, answer):
             self._refresh(frame.vehicle_id)  # a neighbour came while this one was queued
         return answer
@@ -301,7 +347,7 @@ class FramePipeline:
         answer = answer.model_copy(update={"times_ms": {**answer.times_ms, **mine}})
         self.metrics.frames.labels(answer.mode).inc()
         self.metrics.observe_times(seconds)
-        self.metrics.recent.record(answer, len(upload.body), frame.kind)
+        self.metrics.recent.record(answer, upload.size, frame.kind)
         self._set_detections(frame.vehicle_id, answer)
         return answer
 
@@ -318,7 +364,7 @@ class FramePipeline:
             start = time.perf_counter()
             await self.shared.take(upload.claim, frame, upload.body, upload.compression)
             seconds["share"] = time.perf_counter() - start
-        self.store.put(frame, len(upload.body))
+        self.store.put(frame, upload.size)
         return frame, seconds
 
     def _check(self, frame: WireFrame, claim: Claim) -> None:
@@ -363,8 +409,22 @@ class FramePipeline:
             entries = (self.store.get(vid) for vid in missing)
             return all(e is None or e.frame.t >= horizon for e in entries)
 
-        if missing:
-            await self.board.wait(arrived, self.settings.slot_wait)
+        if not missing or await self.board.wait(arrived, self.settings.slot_wait):
+            return
+
+        # Past the deadline, the uploads of the slot already in (:meth:`inside`) are still
+        # waited for, for at most another ``slot_wait``: a pass started without them would be
+        # followed by another one with them, and on a busy edge (the pass of the slot before
+        # holding the cores while they are decoded) that second pass makes the next slot late
+        # in turn.
+        def settled() -> bool:
+            return arrived() or all(
+                self._inside.get(vid, -math.inf) < horizon
+                or ((e := self.store.get(vid)) is None or e.frame.t >= horizon)
+                for vid in missing
+            )
+
+        await self.board.wait(settled, self.settings.slot_wait)
 
     def _fusion_job(self, frame: WireFrame) -> partial[EdgeResult]:
         """The fusion of ``frame`` with the store's latest frames as they are now."""
@@ -541,8 +601,8 @@ class FramePipeline:
     def _count_frame(self, frame: WireFrame, upload: Upload) -> None:
         m, kind = self.metrics, frame.kind
         inflated = inflated_size(upload.body, upload.compression)
-        m.count_frame(kind, frame.vehicle_id, len(upload.body), inflated)
-        m.frame_bytes.labels(kind).observe(len(upload.body))
+        m.count_frame(kind, frame.vehicle_id, upload.size, inflated)
+        m.frame_bytes.labels(kind).observe(upload.size)
         m.elements.labels(kind).observe(frame.payload.elements)
 
     def _count_result(self, result: EdgeResult, seconds: dict[str, float]) -> None:

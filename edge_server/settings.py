@@ -42,6 +42,7 @@ from pydantic_settings import (
 )
 
 from fcooper.errors import ConfigError
+from fcooper.vocabulary import COMPRESSIONS, DTYPES, KINDS
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -52,12 +53,6 @@ __all__ = ["EdgeSettings", "get_settings", "load_settings"]
 
 #: What :func:`load_settings` read from its TOML file, for the settings built inside it.
 _FILE_VALUES: ContextVar[dict[str, Any] | None] = ContextVar("edge_file_values", default=None)
-
-# The wire's vocabularies (fcooper.codec KINDS, COMPRESSIONS, DTYPES), repeated here so that
-# reading settings (``edge-server --help``) does not import torch; a test pins them equal.
-_KINDS = ("voxel", "spatial", "points", "boxes")
-_COMPRESSIONS = ("zstd", "gzip")
-_DTYPES = ("f32", "f16", "u8")
 
 _MiB = 1 << 20
 
@@ -100,14 +95,14 @@ class EdgeSettings(BaseSettings):
         default_factory=_shipped_weights, description="Detector weights (default: shipped lite)."
     )
     kinds: Annotated[tuple[str, ...], NoDecode] = Field(
-        default=_KINDS,
+        default=KINDS,
         description="Payload kinds taken: voxel (VFF), spatial (SFF), points, boxes",
     )
     compressions: Annotated[tuple[str, ...], NoDecode] = Field(
-        default=_COMPRESSIONS, description="Content-Encodings taken."
+        default=COMPRESSIONS, description="Content-Encodings taken."
     )
     dtypes: Annotated[tuple[str, ...], NoDecode] = Field(
-        default=_DTYPES, description="Feature encodings taken."
+        default=DTYPES, description="Feature encodings taken."
     )
     comm_range: float = Field(default=100.0, ge=0, description="Fuse neighbours within (m).")
     max_skew: float = Field(default=0.05, ge=0, description="Fuse frames captured within (s).")
@@ -164,7 +159,9 @@ class EdgeSettings(BaseSettings):
         default=2048 * _MiB, description="Bound on bodies + decoding + store + fusion memory."
     )
     max_in_flight: PositiveInt = Field(
-        default=64, description="Verified frame requests handled at once."
+        default=64,
+        description="Verified frames being decoded and stored at once (per receiver: until "
+        "answered; area fusion: a request waiting for its slot's pass holds no place).",
     )
     body_timeout: PositiveFloat = Field(
         default=2.0, description="Seconds a body may take on top of its size at min_body_rate."
@@ -276,12 +273,12 @@ class EdgeSettings(BaseSettings):
 
     @model_validator(mode="after")
     def _vocabularies(self) -> EdgeSettings:
-        for name, known in (("kinds", _KINDS), ("compressions", _COMPRESSIONS)):
+        for name, known in (("kinds", KINDS), ("compressions", COMPRESSIONS)):
             chosen = getattr(self, name)
             if not chosen or set(chosen) - set(known):
                 raise ValueError(f"{name} must be a non-empty subset of {list(known)}")
-        if not self.dtypes or set(self.dtypes) - set(_DTYPES):
-            raise ValueError(f"dtypes must be a non-empty subset of {list(_DTYPES)}")
+        if not self.dtypes or set(self.dtypes) - set(DTYPES):
+            raise ValueError(f"dtypes must be a non-empty subset of {list(DTYPES)}")
         if not self.allow_unsigned and self.keys_dir is None:
             raise ValueError("keys_dir is required unless allow_unsigned is set")
         return self

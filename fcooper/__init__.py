@@ -3,7 +3,8 @@
 The runtime core, what a vehicle and the edge execute (none of it imports the lab):
 
 - ``geometry``: poses, SE(3), box formats, rotated IoU; ``frames``: frame directories on disk;
-  ``mounting``: a cloud levelled to the detector's sensor height and attitude;
+  ``mounting``: a cloud levelled to the detector's sensor height and attitude; ``vocabulary``:
+  the wire's kinds, compressions and feature encodings (no torch);
 - ``voxel``: points -> voxels; ``model``: the VoxelNet-style detector, stage by stage;
 - ``fusion``: VFF, SFF, raw and late fusion as tensor functions; ``reducers``: channel and
   foreground selection; ``codec``: wire format v1;

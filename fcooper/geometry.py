@@ -239,32 +239,44 @@ def _intersection_area(pa: Array, pb: Array) -> Array:
     return np.where(count >= 3, np.abs(area), 0.0)
 
 
-def _pairwise_bev_intersection(a: Array, b: Array) -> Array:
-    """BEV intersection areas ``(N, M)`` of boxes ``a (N, 7)`` and ``b (M, 7)``."""
+def _pairwise_bev_intersection(a: Array, b: Array | None = None) -> Array:
+    """BEV intersection areas ``(N, M)`` of boxes ``a (N, 7)`` and ``b (M, 7)``; ``b`` None:
+    ``(N, N)`` of ``a`` with itself, each pair clipped once (the matrix is symmetric, and a
+    box's intersection with itself is its area)."""
+    own = b is None
+    b = a if b is None else b
     n, m = len(a), len(b)
     if n == 0 or m == 0:
         return np.zeros((n, m), dtype=np.float64)
-    ca, cb = bev_corners(a), bev_corners(b)
     inter = np.zeros((n, m), dtype=np.float64)
     # Only pairs whose circumscribed circles overlap can intersect; skip the rest (most pairs
     # in a scene), which keeps memory and time proportional to real overlaps.
     radius_a = 0.5 * np.hypot(a[:, 3], a[:, 4])
     radius_b = 0.5 * np.hypot(b[:, 3], b[:, 4])
     dist = np.hypot(a[:, None, 0] - b[None, :, 0], a[:, None, 1] - b[None, :, 1])
-    ia, ib = np.nonzero(dist < radius_a[:, None] + radius_b[None, :])
+    near = dist < radius_a[:, None] + radius_b[None, :]
+    if own:
+        near = np.triu(near, k=1)
+    ia, ib = np.nonzero(near)
     if len(ia):
-        inter[ia, ib] = _intersection_area(ca[ia], cb[ib])
+        ca = bev_corners(a)
+        inter[ia, ib] = _intersection_area(ca[ia], (ca if own else bev_corners(b))[ib])
+    if own:
+        inter[ib, ia] = inter[ia, ib]
+        inter[np.diag_indices(n)] = a[:, 3] * a[:, 4]
     return inter
 
 
-def bev_iou(boxes_a: ArrayLike, boxes_b: ArrayLike) -> Array:
-    """Rotated bird's-eye-view IoU ``(N, M)`` of ``boxes_a (N, 7)`` and ``boxes_b (M, 7)``.
+def bev_iou(boxes_a: ArrayLike, boxes_b: ArrayLike | None = None) -> Array:
+    """Rotated bird's-eye-view IoU ``(N, M)`` of ``boxes_a (N, 7)`` and ``boxes_b (M, 7)``;
+    without ``boxes_b``, ``(N, N)`` of ``boxes_a`` with one another (half the work of
+    passing them twice: each pair is clipped once, the diagonal is 1 for a box of area).
 
     Both box sets must be in the same frame; z and h are ignored.
     """
     a = np.asarray(boxes_a, dtype=np.float64).reshape(-1, 7)
-    b = np.asarray(boxes_b, dtype=np.float64).reshape(-1, 7)
-    inter = _pairwise_bev_intersection(a, b)
+    b = a if boxes_b is None else np.asarray(boxes_b, dtype=np.float64).reshape(-1, 7)
+    inter = _pairwise_bev_intersection(a, None if boxes_b is None else b)
     union = (a[:, 3] * a[:, 4])[:, None] + (b[:, 3] * b[:, 4])[None, :] - inter
     return np.where(union > 0, inter / np.maximum(union, _EPS), 0.0)
 

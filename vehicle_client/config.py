@@ -15,11 +15,7 @@ from pathlib import Path
 
 from fcooper.errors import ConfigError
 from fcooper.mounting import leveller
-
-# The codec's vocabularies (fcooper.codec COMPRESSIONS, DTYPES), repeated here so that checking
-# the options does not import torch (a bad option is answered at once); a test pins them equal.
-_COMPRESSIONS: tuple[str, ...] = ("zstd", "gzip")
-_DTYPES: tuple[str, ...] = ("f32", "f16", "u8")
+from fcooper.vocabulary import COMPRESSIONS, DTYPES
 
 __all__ = [
     "KIND_OF_MODE",
@@ -167,12 +163,12 @@ class ClientConfig:
             raise ConfigError(f"foreground applies to vff or sff, not {self.mode}")
         if self.foreground is None:
             object.__setattr__(self, "foreground", self.mode in ("vff", "sff"))
-        if self.compression not in _COMPRESSIONS:
+        if self.compression not in COMPRESSIONS:
             raise ConfigError(
-                f"compression must be one of {', '.join(_COMPRESSIONS)}, got {self.compression!r}"
+                f"compression must be one of {', '.join(COMPRESSIONS)}, got {self.compression!r}"
             )
-        if self.dtype not in _DTYPES:
-            raise ConfigError(f"dtype must be one of {', '.join(_DTYPES)}, got {self.dtype!r}")
+        if self.dtype not in DTYPES:
+            raise ConfigError(f"dtype must be one of {', '.join(DTYPES)}, got {self.dtype!r}")
         if self.rate_hz is not None and not (math.isfinite(self.rate_hz) and self.rate_hz > 0):
             raise ConfigError(f"rate_hz must be a finite number > 0, got {self.rate_hz}")
         if self.frames_limit is not None and self.frames_limit < 1:

@@ -57,6 +57,8 @@ async def post_frame(request: Request, state: StateDep) -> FrameResult:
     state.pipeline.precheck(claim)
     body = await read_body(request, limit, state.settings.body_deadline(length))
     upload = Upload(claim, key, body, compression, started, time.perf_counter())
-    await state.pipeline.verify(upload)
-    async with state.pipeline.admit(claim):
-        return await state.pipeline.handle(upload)
+    del body  # the upload holds it, and lets it go once stored (FramePipeline.handle)
+    async with state.pipeline.inside(claim):
+        await state.pipeline.verify(upload)
+        async with state.pipeline.admit(claim) as release:
+            return await state.pipeline.handle(upload, release)

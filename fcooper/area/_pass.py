@@ -310,8 +310,9 @@ def _answer(
     neighbours: ``partners`` of its tiles (:func:`_partners`) but itself."""
     local = transform_boxes(boxes, invert(T_world_r)) if len(boxes) else np.zeros((0, 7))
     inside = detector.config.grid.in_bev_range(torch.from_numpy(local)).numpy()
-    if footprint is not None:
-        inside &= ~on_footprint(local, footprint)
+    if footprint is not None and inside.any():  # only the boxes in range can be its own
+        index = np.flatnonzero(inside)
+        inside[index[on_footprint(local[index], footprint)]] = False
     fused = tuple(v for v in partners[frozenset(shared[frame.vehicle_id])] if v != frame.vehicle_id)
     detections = Detections(
         torch.from_numpy(local[inside]).float(), torch.from_numpy(scores[inside]).float()

@@ -341,7 +341,7 @@ def _cross_tile_dedup(
     if len(np.unique(tiles[near])) < 2:
         return np.arange(len(boxes))
     order = near[np.argsort(-scores[near], kind="stable")]
-    overlap = bev_iou(boxes[order], boxes[order]) > iou
+    overlap = bev_iou(boxes[order]) > iou
     overlap &= tiles[order][:, None] != tiles[order][None, :]
     removed = np.zeros(len(order), dtype=bool)
     for a in range(len(order)):

@@ -21,8 +21,7 @@ import zstandard
 
 from fcooper.codec._fields import describe
 from fcooper.errors import CodecError
-
-COMPRESSIONS: tuple[str, ...] = ("zstd", "gzip")
+from fcooper.vocabulary import COMPRESSIONS
 
 _GZIP_WBITS = 31  # zlib's gzip container (RFC 1952), the Content-Encoding: gzip format
 _ZSTD_RATIO_BOUND = 1 << 15  # output bytes per input byte, see the module docstring

@@ -19,6 +19,7 @@ import torch
 from fcooper.codec._fields import describe
 from fcooper.errors import CodecError
 from fcooper.model.detector import Detections, VoxelFeatures
+from fcooper.vocabulary import KINDS
 from fcooper.voxel import VoxelGrid
 
 __all__ = [
@@ -33,7 +34,6 @@ __all__ = [
 ]
 
 WIRE_VERSION = 1
-KINDS: tuple[str, ...] = ("voxel", "spatial", "points", "boxes")
 
 IntArray = npt.NDArray[np.int64]
 FloatArray = npt.NDArray[np.float32]

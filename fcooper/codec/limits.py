@@ -5,12 +5,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from fcooper.errors import ConfigError
+from fcooper.vocabulary import DTYPES
 
 __all__ = ["DEFAULT_LIMITS", "DTYPES", "MAX_GRID_CELLS", "CodecLimits"]
 
-# Feature encodings of the wire (docs/formats.md, "Wire format v1"): little-endian float32,
-# float16, or uint8 with a float32 step per channel.
-DTYPES: tuple[str, ...] = ("f32", "f16", "u8")
 
 # Linear keys are gap-coded as unsigned varints and summed in int64: 2**40 cells times the
 # largest N keeps every partial sum far from 2**63 (see CodecLimits.__post_init__).

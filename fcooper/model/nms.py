@@ -23,7 +23,7 @@ def _sorted_iou(
     BEV IoU of the candidates in that order."""
     order = torch.sort(scores, descending=True, stable=True).indices.cpu().numpy()
     ordered = boxes[order].detach().cpu().double().numpy()
-    return order, bev_iou(ordered, ordered)
+    return order, bev_iou(ordered)
 
 
 def _greedy_keep(iou: npt.NDArray[np.float64], iou_threshold: float) -> list[int]:

@@ -9,6 +9,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from edge_server.app import create_app
 from edge_server.area import AreaSlots
 from edge_server.inference import InferencePool
 from edge_server.settings import EdgeSettings
@@ -16,7 +17,7 @@ from fcooper.area import Area, fuse_area
 from fcooper.codec import WireFrame, decode
 from fcooper.edge import FusionSettings
 
-from .conftest import EdgeFactory, Fleet
+from .conftest import EdgeFactory, Fleet, running
 
 
 def test_area_is_the_default(tiny_weights: Any) -> None:
@@ -132,3 +133,73 @@ async def test_uploads_that_come_while_a_pass_waits_join_it(fleet: Fleet) -> Non
         pool.shutdown()
     assert pass_a is pass_b and pass_far is not pass_a
     assert a.fused == ("car1",) and b.fused == ("car0",)
+
+
+async def _stored(state: Any, vid: str, seq: int) -> None:
+    while (entry := state.store.get(vid)) is None or entry.frame.seq != seq:
+        await asyncio.sleep(0.01)
+
+
+@pytest.mark.asyncio
+async def test_waiting_for_the_slots_pass_holds_no_place_in_flight(
+    settings: EdgeSettings, fleet: Fleet
+) -> None:
+    """Once its frame is stored, a request waits for its slot's pass holding no place in
+    flight: with a single place, three vehicles' uploads of one slot are all taken, each while
+    the earlier ones wait, and one pass answers them."""
+    ids = ("car0", "car1", "car2")
+    app = create_app(
+        EdgeSettings(
+            **{**settings.model_dump(), "fusion": "area", "slot_wait": 5.0, "max_in_flight": 1}
+        )
+    )
+    async with running(app) as client:
+        for k, vid in enumerate(ids):  # slot 0 makes the vehicles known
+            known = await client.post("/v1/frames", **fleet.upload(vid, 0, 0.0, x=5.0 * k, seed=k))
+            assert known.status_code == 200, known.json()
+        pending = []
+        for k, vid in enumerate(ids):
+            upload = fleet.upload(vid, 1, 1.0, x=5.0 * k, seed=k)
+            pending.append(asyncio.ensure_future(client.post("/v1/frames", **upload)))
+            await asyncio.wait_for(_stored(app.state.edge, vid, 1), 10.0)
+        responses = await asyncio.gather(*pending)
+        assert app.state.edge.pipeline.in_flight == 0
+    answers = [r.json() for r in responses]
+    assert [r.status_code for r in responses] == [200] * 3, answers
+    assert [sorted(a["fused"]) for a in answers] == [[v for v in ids if v != a] for a in ids]
+    assert len({a["times_ms"]["rpn"] for a in answers}) == 1  # one pass
+
+
+@pytest.mark.asyncio
+async def test_past_the_deadline_an_upload_already_in_is_waited_for(
+    settings: EdgeSettings, fleet: Fleet, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """An upload whose body is in but which the edge is still verifying when its neighbour's
+    slot wait ends is waited for a while longer (at most another slot wait): it has come, only
+    the edge's own work holds it, and a pass without it would be followed by one with it."""
+    app = create_app(EdgeSettings(**{**settings.model_dump(), "fusion": "area", "slot_wait": 0.5}))
+    async with running(app) as client:
+        for k, vid in enumerate(("car0", "car1")):
+            await client.post("/v1/frames", **fleet.upload(vid, 0, 0.0, x=5.0 * k, seed=k))
+        pipeline = app.state.edge.pipeline
+        verify = pipeline.verify
+
+        async def busy_edge(upload: Any) -> None:  # car1's checks wait for a busy decode pool
+            if upload.claim.vehicle_id == "car1":
+                await asyncio.sleep(upload.claim.t - 0.2 if upload.claim.t > 2 else 0.8)
+            await verify(upload)
+
+        monkeypatch.setattr(pipeline, "verify", busy_edge)
+        for seq, t in ((1, 1.0), (2, 3.0)):  # car1 in 0.8 s after the deadline, then in 2.8
+            slow = asyncio.ensure_future(
+                client.post("/v1/frames", **fleet.upload("car1", seq, t, x=5.0, seed=1))
+            )
+            await asyncio.sleep(0.05)  # car1's body is in
+            started = asyncio.get_running_loop().time()
+            first = (await client.post("/v1/frames", **fleet.upload("car0", seq, t))).json()
+            waited = asyncio.get_running_loop().time() - started
+            await slow
+            if seq == 1:  # came 0.3 s after the deadline: fused
+                assert first["fused"] == ["car1"] and 0.7 < waited < 1.0, (first, waited)
+            else:  # still not through after twice the slot wait: not waited for longer
+                assert first["fused"] == [] and 0.95 < waited < 1.5, (first, waited)

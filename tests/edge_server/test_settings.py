@@ -2,23 +2,32 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
 from pydantic import ValidationError
 
-from edge_server import settings as settings_module
 from edge_server.settings import EdgeSettings, get_settings, load_settings
-from fcooper.codec import COMPRESSIONS, DTYPES, KINDS
 from fcooper.errors import ConfigError
 from fcooper.model.weights import SHIPPED_WEIGHTS
+from fcooper.vocabulary import COMPRESSIONS, DTYPES, KINDS
 
 
-def test_the_vocabularies_are_the_codecs() -> None:
-    # Repeated in settings so that --help needs no torch; they must not drift.
-    assert settings_module._KINDS == KINDS
-    assert settings_module._COMPRESSIONS == COMPRESSIONS
-    assert settings_module._DTYPES == DTYPES
+def test_settings_load_without_torch() -> None:
+    """``edge-server --help`` and a bad setting are answered before torch loads: the settings
+    check against fcooper.vocabulary, the codec's own vocabularies."""
+    import fcooper.codec
+
+    assert (fcooper.codec.KINDS, fcooper.codec.COMPRESSIONS, fcooper.codec.DTYPES) == (
+        KINDS,
+        COMPRESSIONS,
+        DTYPES,
+    )
+    code = "import sys, edge_server.settings, vehicle_client.config; print('torch' in sys.modules)"
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert run.stdout.split() == ["False"], run.stdout + run.stderr
 
 
 def test_defaults_are_safe(tmp_path: Path) -> None:

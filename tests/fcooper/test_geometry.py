@@ -188,6 +188,11 @@ def test_bev_iou_matrix_matches_pairwise() -> None:
     ref = np.array([[_shapely_iou(a[i : i + 1], b[j : j + 1]) for j in range(m)] for i in range(n)])
     np.testing.assert_allclose(iou, ref, atol=1e-6)
     assert (iou > 0).sum() > 10  # the case is not trivially disjoint
+    # A set with itself (NMS): each pair clipped once, the same matrix.
+    own = g.bev_iou(a)
+    np.testing.assert_allclose(own, g.bev_iou(a, a), atol=1e-12)
+    assert (own == own.T).all() and (np.diag(own) == 1.0).all() and ((own > 0).sum() > n + 10)
+    assert g.bev_iou(np.zeros((0, 7))).shape == (0, 0)
 
 
 def test_points_in_boxes() -> None:

@@ -290,11 +290,3 @@ def test_an_incomplete_run_says_why_in_one_line() -> None:
     line = _incomplete_line(records, 10.0)
     assert line.startswith("incomplete: 2 of 5 captures answered; 2 dropped: ")
     assert "1 / 10 Hz" in line and "--rate 1" in line and "1 timeout: no answer" in line
-
-
-def test_the_options_vocabularies_are_the_codecs() -> None:
-    """vehicle_client.config repeats the codec's vocabularies to check options without torch."""
-    from fcooper.codec import COMPRESSIONS, DTYPES
-    from vehicle_client import config
-
-    assert config._COMPRESSIONS == COMPRESSIONS and config._DTYPES == DTYPES
