@@ -5,9 +5,10 @@ waits for the neighbours expected in its slot (:mod:`edge_server.slots`); then:
 
 1. if the slot has a fusion job that took this upload in (queued or running), the request
    waits for it; if it has one that has not started yet and holds a vehicle linked to this
-   one, the upload joins it (a job takes its frames when a worker starts it: uploads that
-   come while the pass before runs share the next one, so a slot costs at most one pass
-   running and one waiting per group, however the uploads spread over the second);
+   one, the upload joins it, as soon as it is stored (:meth:`AreaSlots.offer`, before its own
+   slot wait is over) or when it asks (a job takes its frames when a worker starts it:
+   uploads that come while the pass before runs share the next one, so a slot costs at most
+   one pass running and one waiting per group, however the uploads spread over the second);
    otherwise it submits one: :func:`fcooper.area.fuse_area` over the stored frames of the
    slot *as they are now* that are linked to it (reported positions within :func:`link_m` of
    each other, transitively: vehicles that far apart share no feature), on the inference
@@ -153,10 +154,21 @@ class AreaSlots:
         skew = self.settings.max_skew
         return sum(1 for s in self._slots if s.pending and s.anchor < t - skew)
 
+    def offer(self, frame: WireFrame) -> None:
+        """A frame just stored joins a pass of its slot that waits for a worker and holds a
+        vehicle linked to it, if there is one: otherwise it would join only once its own slot
+        wait is over, and on a busy edge the pass has often started by then (one more pass of
+        the slot for it, then)."""
+        slot = self._find(frame.t)
+        if slot is not None:
+            self._join(slot, frame)
+
+    def _find(self, t: float) -> _Slot | None:
+        return next((s for s in self._slots if abs(s.anchor - t) <= self.settings.max_skew), None)
+
     def _slot(self, t: float) -> _Slot:
-        for slot in self._slots:
-            if abs(slot.anchor - t) <= self.settings.max_skew:
-                return slot
+        if (found := self._find(t)) is not None:
+            return found
         slot = _Slot(t)
         self._slots.append(slot)
         newest = max(s.anchor for s in self._slots)

@@ -307,9 +307,11 @@ class FramePipeline:
             self.auth.rollback(claim, before)
             raise
         self._count_frame(frame, upload)
-        if self.area is not None and release is not None:
-            upload.body = b""
-            release()
+        if self.area is not None:
+            self.area.offer(frame)
+            if release is not None:
+                upload.body = b""
+                release()
         await self.board.arrived()
         if self.area is None:
             for entry in self.store.all():  # the earlier vehicles of this slot that missed it

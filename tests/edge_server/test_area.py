@@ -135,6 +135,46 @@ async def test_uploads_that_come_while_a_pass_waits_join_it(fleet: Fleet) -> Non
     assert a.fused == ("car1",) and b.fused == ("car0",)
 
 
+@pytest.mark.asyncio
+async def test_a_frame_stored_joins_the_waiting_pass_before_its_own_wait_ends(
+    fleet: Fleet,
+) -> None:
+    """``offer``: a frame joins its slot's pass waiting for the worker as soon as it is
+    stored, not once its own slot wait is over (by then the pass has often started)."""
+    pool = InferencePool(workers=1, queue_size=8)
+    stored: list[WireFrame] = []
+    slots = AreaSlots(
+        fleet.loaded.detector,
+        Area(),
+        FusionSettings(),
+        fleet.loaded.model_id,
+        pool.run,
+        lambda: list(stored),
+        lambda result, frames: None,
+    )
+    release = threading.Event()
+    busy = asyncio.ensure_future(pool.run(release.wait))
+    car0, car1, far = (
+        decode(fleet.body(vid, 0, 0.0, x=x, seed=k), "zstd")
+        for k, (vid, x) in enumerate((("car0", 0.0), ("car1", 5.0), ("car2", 500.0)))
+    )
+    stored.append(car0)
+    first = asyncio.ensure_future(slots.answer(car0))
+    await asyncio.sleep(0.05)
+    stored += [car1, far]
+    for frame in (car1, far):
+        slots.offer(frame)  # stored; car1 still in its slot wait
+    release.set()
+    try:
+        _, taken, _ = await first
+        # car1 comes out of its wait after the pass has run: the pass holds it already.
+        b, pass_b, _ = await slots.answer(car1)
+    finally:
+        await busy
+        pool.shutdown()
+    assert pass_b is taken and b.fused == ("car0",) and "car2" not in taken.answers
+
+
 async def _stored(state: Any, vid: str, seq: int) -> None:
     while (entry := state.store.get(vid)) is None or entry.frame.seq != seq:
         await asyncio.sleep(0.01)
