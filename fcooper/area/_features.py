@@ -174,11 +174,12 @@ def _seen_by(
     if not len(boxes):
         return []
     samples = _footprint_samples(boxes)  # (M, P, 2)
-    flat = np.concatenate(
-        [samples.reshape(-1, 2), np.zeros((samples.shape[0] * samples.shape[1], 1))], 1
-    )
     grid = detector.config.grid
     nx, ny, _ = grid.grid_size
+    # An upload's grid reaches this far from its sensor; a box farther than that plus its own
+    # half diagonal has no sample in it (on a long road most boxes, for most uploads).
+    reach = np.hypot(*(max(abs(grid.range_min[a]), abs(grid.range_max[a])) for a in range(2)))
+    radius = 0.5 * np.hypot(boxes[:, 3], boxes[:, 4])
     for frame, T_world_s in zip(frames, poses, strict=True):
         mask = _occupancy(frame, detector)
         if mask is None:
@@ -189,13 +190,16 @@ def _seen_by(
                 if len(theirs)
                 else np.zeros(len(boxes), bool)
             )
+            near = np.arange(len(boxes))
         else:
-            local = transform_points(flat, invert(T_world_s))[:, :2]
-            cells = _cells(local, grid)
+            near = np.flatnonzero(np.hypot(*(boxes[:, :2] - T_world_s[:2, 3]).T) <= reach + radius)
+            flat = samples[near].reshape(-1, 2)
+            flat = np.concatenate([flat, np.zeros((len(flat), 1))], 1)
+            cells = _cells(transform_points(flat, invert(T_world_s))[:, :2], grid)
             ok = (cells[:, 0] >= 0) & (cells[:, 0] < nx) & (cells[:, 1] >= 0) & (cells[:, 1] < ny)
             occupied = np.zeros(len(cells), dtype=bool)
             occupied[ok] = mask[cells[ok, 1], cells[ok, 0]]
-            hit = occupied.reshape(samples.shape[:2]).any(axis=1)
-        for m in np.nonzero(hit)[0]:
+            hit = occupied.reshape(len(near), samples.shape[1]).any(axis=1)
+        for m in near[hit]:
             seen[m].append(frame.vehicle_id)
     return [tuple(s) for s in seen]
