@@ -4,6 +4,7 @@ where moved features truly lie against their cells, and who has features under a
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -178,7 +179,7 @@ def _seen_by(
     nx, ny, _ = grid.grid_size
     # An upload's grid reaches this far from its sensor; a box farther than that plus its own
     # half diagonal has no sample in it (on a long road most boxes, for most uploads).
-    reach = np.hypot(*(max(abs(grid.range_min[a]), abs(grid.range_max[a])) for a in range(2)))
+    reach = math.hypot(*(max(abs(grid.range_min[a]), abs(grid.range_max[a])) for a in range(2)))
     radius = 0.5 * np.hypot(boxes[:, 3], boxes[:, 4])
     for frame, T_world_s in zip(frames, poses, strict=True):
         mask = _occupancy(frame, detector)
