@@ -257,8 +257,7 @@ class FramePipeline:
             with contextlib.suppress(asyncio.CancelledError):
                 await self.board.arrived()
             raise
-        finally:
-            self._left(claim)
+        self._left(claim)
 
     def _left(self, claim: Claim) -> None:
         if self._inside.get(claim.vehicle_id) == claim.t:  # not its next upload's
@@ -419,8 +418,8 @@ class FramePipeline:
         # followed by another one with them, and on a busy edge (the pass of the slot before
         # holding the cores while they are decoded) that second pass makes the next slot late
         # in turn.
-        def settled() -> bool:
-            return arrived() or all(
+        def settled() -> bool:  # arrived, or not in the edge now
+            return all(
                 self._inside.get(vid, -math.inf) < horizon
                 or ((e := self.store.get(vid)) is None or e.frame.t >= horizon)
                 for vid in missing

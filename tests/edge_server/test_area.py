@@ -95,11 +95,11 @@ async def test_groups_far_apart_are_passes_of_their_own(edge: EdgeFactory, fleet
     assert a["times_ms"]["rpn"] != c["times_ms"]["rpn"]  # ... and two passes in the slot
 
 
-@pytest.mark.asyncio
-async def test_uploads_that_come_while_a_pass_waits_join_it(fleet: Fleet) -> None:
-    """A job takes its frames when a worker starts it: uploads of the slot that come while
-    the worker is busy share the waiting pass (one pass, not one each); a vehicle 500 m away
-    gets a pass of its own."""
+def _slots_on_a_busy_worker(
+    fleet: Fleet,
+) -> tuple[InferencePool, list[WireFrame], AreaSlots, threading.Event, list[WireFrame]]:
+    """Area slots over a one-worker pool and a store (a list the test fills), the worker kept
+    busy until ``release`` is set, and slot 0's frames of car0, car1 5 m on, car2 500 m away."""
     pool = InferencePool(workers=1, queue_size=8)
     stored: list[WireFrame] = []
     slots = AreaSlots(
@@ -111,12 +111,20 @@ async def test_uploads_that_come_while_a_pass_waits_join_it(fleet: Fleet) -> Non
         lambda: list(stored),
         lambda result, frames: None,
     )
-    release = threading.Event()
-    busy = asyncio.ensure_future(pool.run(release.wait))  # the worker runs something else
-    car0, car1, far = (
+    frames = [
         decode(fleet.body(vid, 0, 0.0, x=x, seed=k), "zstd")
         for k, (vid, x) in enumerate((("car0", 0.0), ("car1", 5.0), ("car2", 500.0)))
-    )
+    ]
+    return pool, stored, slots, threading.Event(), frames
+
+
+@pytest.mark.asyncio
+async def test_uploads_that_come_while_a_pass_waits_join_it(fleet: Fleet) -> None:
+    """A job takes its frames when a worker starts it: uploads of the slot that come while
+    the worker is busy share the waiting pass (one pass, not one each); a vehicle 500 m away
+    gets a pass of its own."""
+    pool, stored, slots, release, (car0, car1, far) = _slots_on_a_busy_worker(fleet)
+    busy = asyncio.ensure_future(pool.run(release.wait))  # the worker runs something else
     stored.append(car0)
     first = asyncio.ensure_future(slots.answer(car0))
     await asyncio.sleep(0.05)  # car0's pass is submitted and waits for the worker
@@ -141,23 +149,8 @@ async def test_a_frame_stored_joins_the_waiting_pass_before_its_own_wait_ends(
 ) -> None:
     """``offer``: a frame joins its slot's pass waiting for the worker as soon as it is
     stored, not once its own slot wait is over (by then the pass has often started)."""
-    pool = InferencePool(workers=1, queue_size=8)
-    stored: list[WireFrame] = []
-    slots = AreaSlots(
-        fleet.loaded.detector,
-        Area(),
-        FusionSettings(),
-        fleet.loaded.model_id,
-        pool.run,
-        lambda: list(stored),
-        lambda result, frames: None,
-    )
-    release = threading.Event()
+    pool, stored, slots, release, (car0, car1, far) = _slots_on_a_busy_worker(fleet)
     busy = asyncio.ensure_future(pool.run(release.wait))
-    car0, car1, far = (
-        decode(fleet.body(vid, 0, 0.0, x=x, seed=k), "zstd")
-        for k, (vid, x) in enumerate((("car0", 0.0), ("car1", 5.0), ("car2", 500.0)))
-    )
     stored.append(car0)
     first = asyncio.ensure_future(slots.answer(car0))
     await asyncio.sleep(0.05)
