@@ -21,7 +21,7 @@ from torch import nn
 from fcooper.model.anchors import make_anchors
 from fcooper.model.coder import decode_boxes
 from fcooper.model.config import DetectorConfig
-from fcooper.model.middle import MiddleLayers, scatter_voxels
+from fcooper.model.middle import MiddleLayers, scatter_columns, scatter_voxels
 from fcooper.model.nms import nms_vote
 from fcooper.model.refine import BoxRefiner
 from fcooper.model.rpn import RPN
@@ -101,8 +101,12 @@ class Detector(nn.Module):
         """Middle layers over a batch of voxel tables -> spatial maps ``(B, S, ny, nx)``, exactly 0
         in the cells of BEV columns without a voxel: the map is as sparse as the cloud
         (BatchNorm's shift would otherwise give empty cells a constant non-zero vector), and
-        "missing = 0" holds for SFF (docs/experiments.md, "The presets")."""
+        "missing = 0" holds for SFF (docs/experiments.md, "The presets"). In inference with
+        a column-wise middle (``lite``), only the occupied columns are computed
+        (:meth:`MiddleLayers.columns`): the same map."""
         grid_size = self.config.grid.grid_size
+        if not self.training and self.middle.pointwise:
+            return self._column_features(tables)
         dense = scatter_voxels([t.features for t in tables], [t.coords for t in tables], grid_size)
         spatial = self.middle(dense)
         nx, ny, _ = grid_size
@@ -110,6 +114,17 @@ class Detector(nn.Module):
         for b, t in enumerate(tables):
             occupied[b, t.coords[:, 1] * nx + t.coords[:, 0]] = 1.0
         return spatial * occupied.view(len(tables), 1, ny, nx)
+
+    def _column_features(self, tables: Sequence[VoxelFeatures]) -> torch.Tensor:
+        """:meth:`spatial_features` of a pointwise middle, on the occupied columns only."""
+        nx, ny, _ = grid_size = self.config.grid.grid_size
+        out = torch.zeros((len(tables), self.config.spatial_channels, ny * nx), device=self.device)
+        for b, t in enumerate(tables):
+            if len(t):
+                cells, stacked = scatter_columns(t.features, t.coords, grid_size)
+                # index_copy_ from a contiguous source: 5x faster than indexed assignment
+                out[b].index_copy_(1, cells, self.middle.columns(stacked).t().contiguous())
+        return out.view(len(tables), -1, ny, nx)
 
     def rpn_outputs(self, spatial: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Spatial maps ``(B, S, H, W)`` -> score logits ``(B, K)`` and residuals ``(B, K, 7)``,
@@ -168,8 +183,8 @@ class Detector(nn.Module):
         are without a refiner. ``sensors (N, 2)``: where each box's sensor sits (the refiner
         reads the direction to it); None: the frame's origin, the vehicle's own LiDAR."""
         if self.refiner is not None:
-            for _ in range(self.config.refine_passes):
-                boxes = self.refiner.refine(maps, boxes, self.config.grid, sensors)
+            grid = self.config.grid
+            boxes = self.refiner.refine(maps, boxes, grid, sensors, self.config.refine_passes)
         return boxes
 
     def forward(self, clouds: Sequence[torch.Tensor]) -> list[Detections]:

@@ -4,16 +4,22 @@ The voxel features are scattered into a dense ``(B, C, nz, ny, nx)`` grid, passe
 + BatchNorm + ReLU layers that shrink z, and reshaped to ``(B, C' * nz', ny, nx)`` — the paper's
 ``64 x 2 x 400 x 352 -> 128 x 400 x 352``; presets sized for a CPU may add Conv2d layers after
 the reshape instead of costly Conv3d ones. The result is what SFF ships and fuses.
+
+When every layer works on one BEV column alone (no Conv3d, 1x1 Conv2d: ``lite``), inference
+runs the layers on the occupied columns only (:meth:`MiddleLayers.columns`) instead of the
+dense grid: the same numbers where there is a voxel, exact zeros elsewhere, at a fraction of
+the work (most cells of a BEV grid are empty).
 """
 
 from __future__ import annotations
 
 import torch
 from torch import nn
+from torch.nn import functional
 
 from fcooper.model.config import DetectorConfig
 
-__all__ = ["MiddleLayers", "scatter_voxels"]
+__all__ = ["MiddleLayers", "scatter_columns", "scatter_voxels"]
 
 
 def scatter_voxels(
@@ -28,6 +34,20 @@ def scatter_voxels(
         flat = (c[:, 2] * ny + c[:, 1]) * nx + c[:, 0]
         dense[b, :, flat] = f.t()
     return dense.view(len(features), channels, nz, ny, nx)
+
+
+def scatter_columns(
+    features: torch.Tensor, coords: torch.Tensor, grid_size: tuple[int, int, int]
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """One sample's occupied BEV columns: their flat cells ``iy * nx + ix`` ``(Q,)``, increasing,
+    and their stacked voxel features ``(Q, C * nz)`` in the order of the dense grid's z reshape
+    (channel ``c`` of layer ``iz`` at ``c * nz + iz``; an empty layer is 0), from ``features
+    (V, C)`` at ``coords (V, 3)`` ``(ix, iy, iz)``."""
+    nx, _, nz = grid_size
+    cells, inverse = torch.unique(coords[:, 1] * nx + coords[:, 0], return_inverse=True)
+    stacked = features.new_zeros((len(cells), features.shape[1], nz))
+    stacked[inverse, :, coords[:, 2]] = features
+    return cells, stacked.view(len(cells), -1)
 
 
 class MiddleLayers(nn.Module):
@@ -57,6 +77,30 @@ class MiddleLayers(nn.Module):
             ]
             cin = channels
         self.bev = nn.Sequential(*bev)
+
+    @property
+    def pointwise(self) -> bool:
+        """Whether each layer reads one BEV column alone (no Conv3d, only 1x1 Conv2d), so that
+        :meth:`columns` can run them on the occupied columns only."""
+        return not self.layers and all(
+            m.kernel_size == (1, 1) for m in self.bev if isinstance(m, nn.Conv2d)
+        )
+
+    def columns(self, stacked: torch.Tensor) -> torch.Tensor:
+        """:meth:`forward` column by column, for inference (BatchNorm on its running
+        statistics) of a :attr:`pointwise` stack: ``(Q, C * nz)`` columns -> ``(Q, S)``."""
+        assert self.pointwise and not self.training
+        x = stacked
+        for m in self.bev:
+            if isinstance(m, nn.Conv2d):
+                x = functional.linear(x, m.weight.flatten(1))
+            elif isinstance(m, nn.BatchNorm2d):
+                x = functional.batch_norm(
+                    x, m.running_mean, m.running_var, m.weight, m.bias, False, 0.0, m.eps
+                )
+            else:
+                x = m(x)
+        return x
 
     def forward(self, dense: torch.Tensor) -> torch.Tensor:
         """dense: (B, C, nz, ny, nx) -> (B, S, ny, nx), all >= 0."""

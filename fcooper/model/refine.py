@@ -14,6 +14,9 @@ and a margin, and an MLP turns those samples into residuals of the box against i
 
 The output layer starts at zero, so an untrained refiner returns the boxes unchanged. It runs on
 the kept boxes only (after NMS and voting), so it adds a few milliseconds to the RPN's part.
+The per-point linear reduction commutes with bilinear sampling, so each map is reduced first
+(:meth:`BoxRefiner.project`, once for all passes) and only ``refine_channels`` are sampled:
+on an area tile's large maps, gathering every channel at every point cost more than the MLP.
 """
 
 from __future__ import annotations
@@ -150,6 +153,27 @@ class BoxRefiner(nn.Module):
             dim=1,
         )
 
+    @property
+    def _reduction(self) -> nn.Linear:
+        """The per-point linear layer of ``reduce`` (Linear, ReLU: kept as trained)."""
+        layer = self.reduce[0]
+        assert isinstance(layer, nn.Linear)
+        return layer
+
+    def project(self, maps: Sequence[torch.Tensor]) -> list[torch.Tensor]:
+        """Each map ``(C_i, H_i, W_i)`` through its columns of the reduction's weight (no
+        bias) -> ``(refine_channels, H_i, W_i)``: sampling these and summing is sampling the
+        maps and reducing the samples (bilinear sampling is linear, an outside point 0)."""
+        weight = self._reduction.weight  # (width, sum C_i)
+        out, start = [], 0
+        for m in maps:
+            c = m.shape[0]
+            part = weight[:, start : start + c] @ m.reshape(c, -1)
+            out.append(part.view(-1, *m.shape[1:]))
+            start += c
+        assert start == weight.shape[1], "maps do not match the refiner's input channels"
+        return out
+
     def forward(
         self,
         maps: Sequence[torch.Tensor],
@@ -161,13 +185,23 @@ class BoxRefiner(nn.Module):
         trained grid's by default; an area tile's may be larger); boxes: (N, 7) in its frame;
         sensors: (N, 2) where each box's sensor sits in that frame (None: the origin) ->
         residuals (N, 7)."""
+        return self._residuals(self.project(maps), boxes, grid, sensors)
+
+    def _residuals(
+        self,
+        projected: Sequence[torch.Tensor],
+        boxes: torch.Tensor,
+        grid: VoxelGrid | None,
+        sensors: torch.Tensor | None,
+    ) -> torch.Tensor:
+        """:meth:`forward` from the :meth:`project` ed maps."""
         if len(boxes) == 0:
             return boxes.new_zeros((0, 7))
         fixed = boxes.detach()
         grid = grid or self.grid
-        samples = torch.cat([sample_box_grid(m, fixed, grid) for m in maps], dim=1)
-        samples = samples.transpose(1, 2)  # (N, P, C)
-        reduced = self.reduce(samples).reshape(len(boxes), -1)  # (N, P * width)
+        samples = sum(sample_box_grid(m, fixed, grid) for m in projected)  # (N, width, P)
+        reduced = functional.relu(samples + self._reduction.bias[:, None])
+        reduced = reduced.transpose(1, 2).reshape(len(boxes), -1)  # (N, P * width)
         hidden = self.mlp(torch.cat([reduced, self._box_inputs(fixed, sensors)], dim=1))
         return self.out(hidden)
 
@@ -177,11 +211,16 @@ class BoxRefiner(nn.Module):
         boxes: torch.Tensor,
         grid: VoxelGrid | None = None,
         sensors: torch.Tensor | None = None,
+        passes: int = 1,
     ) -> torch.Tensor:
-        """Refined ``boxes (N, 7)`` (arguments as :meth:`forward`); yaw kept in [-pi, pi)."""
-        refined = decode_refinement(self(maps, boxes, grid, sensors), boxes)
-        refined[:, 6] = torch.remainder(refined[:, 6] + math.pi, 2 * math.pi) - math.pi
-        return refined
+        """Refined ``boxes (N, 7)`` (arguments as :meth:`forward`) after ``passes`` rounds, each
+        on the previous round's boxes (the maps projected once); yaw kept in [-pi, pi)."""
+        projected = self.project(maps)
+        for _ in range(passes):
+            deltas = self._residuals(projected, boxes, grid, sensors)
+            boxes = decode_refinement(deltas, boxes)
+            boxes[:, 6] = torch.remainder(boxes[:, 6] + math.pi, 2 * math.pi) - math.pi
+        return boxes
 
 
 def refinement_loss(

@@ -103,6 +103,29 @@ def test_spatial_map_is_zero_exactly_where_no_voxel_is() -> None:
     torch.testing.assert_close(spatial[:, occupied], unmasked[:, occupied])
 
 
+def test_a_columnwise_middle_runs_on_occupied_columns_only_and_gives_the_dense_map() -> None:
+    grid = VoxelGrid((-16.0, -16.0, -3.0), (16.0, 16.0, 1.0), (0.5, 0.5, 2.0))
+    det = Detector(replace(get_preset("lite"), grid=grid)).eval()
+    assert det.middle.pointwise and not Detector(get_preset("tiny")).middle.pointwise
+    g = torch.Generator().manual_seed(5)
+    for m in det.middle.bev:  # statistics and an affine far from the identity
+        if isinstance(m, torch.nn.BatchNorm2d):
+            m.running_mean.copy_(torch.randn(m.num_features, generator=g))
+            m.running_var.copy_(torch.rand(m.num_features, generator=g) + 0.5)
+            m.bias.data.copy_(torch.randn(m.num_features, generator=g))
+    with torch.no_grad():
+        table = det.voxel_features(det.voxelize(_cloud(800, 4, 10.0)))
+        empty = det.voxel_features(det.voxelize(torch.zeros((0, 4))))
+        spatial = det.spatial_features([table, empty])
+        size = det.config.grid.grid_size
+        dense = det.middle(scatter_voxels([table.features], [table.coords], size))[0]
+    occupied = torch.zeros(spatial.shape[2:], dtype=torch.bool)
+    occupied.view(-1)[table.coords[:, 1] * size[0] + table.coords[:, 0]] = True
+    assert torch.any(dense[:, ~occupied] != 0)  # the dense layers would fill empty cells
+    assert torch.all(spatial[0][:, ~occupied] == 0) and torch.all(spatial[1] == 0)
+    torch.testing.assert_close(spatial[0][:, occupied], dense[:, occupied])
+
+
 @pytest.mark.parametrize("name", ["paper", "lite", "tiny"])
 def test_presets_build_voxelnets_vfe_input_and_stride_two_rpn(name: str) -> None:
     cfg = get_preset(name)

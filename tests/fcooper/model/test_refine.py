@@ -94,6 +94,32 @@ def test_untrained_refiner_keeps_the_boxes() -> None:
     assert first.in_features == cfg.spatial_channels + with_rpn.rpn.feature_channels
 
 
+def test_refiner_reduces_the_maps_before_sampling_them_as_it_would_the_samples() -> None:
+    cfg = replace(get_preset("tiny"), refine_channels=4, refine_rpn_features=True)
+    det = Detector(cfg).eval()
+    refiner = det.refiner
+    assert refiner is not None
+    g = torch.Generator().manual_seed(3)
+    for p in refiner.parameters():  # an output layer of zeros would hide every difference
+        p.data.copy_(torch.randn(p.shape, generator=g) * 0.3)
+    nx, ny, _ = cfg.grid.grid_size
+    u = det.rpn.feature_channels
+    maps = [
+        torch.rand(cfg.spatial_channels, ny, nx, generator=g),
+        torch.rand(u, ny // 2, nx // 2, generator=g),
+    ]
+    boxes = _boxes(6, 4)
+    boxes[0, :2] = torch.tensor([15.5, -15.0])  # half its grid outside the map
+    with torch.no_grad():
+        samples = torch.cat([sample_box_grid(m, boxes, cfg.grid) for m in maps], dim=1)
+        reduced = refiner.reduce(samples.transpose(1, 2)).reshape(len(boxes), -1)
+        direct = refiner.out(refiner.mlp(torch.cat([reduced, refiner._box_inputs(boxes, None)], 1)))
+        # the same sums in another order: float32 rounding apart
+        torch.testing.assert_close(refiner(maps, boxes), direct, rtol=1e-4, atol=1e-4)
+        twice = refiner.refine(maps, refiner.refine(maps, boxes))
+        torch.testing.assert_close(refiner.refine(maps, boxes, passes=2), twice)
+
+
 def test_refiner_learns_where_the_car_ends() -> None:
     """The RPN's boxes are 0.5 m short of the car at its far end; the spatial map shows where
     the car is. A few hundred steps teach the refiner to move and lengthen the box."""
