@@ -63,6 +63,10 @@ def _root(version: Annotated[bool, version_option("fcooper")] = False) -> None:
     """F-Cooper's command line (the commands below)."""
 
 
+PRECISION_HELP = (
+    "The RPN's inference precision: fp32, bf16 (half the time where the CPU has AVX-512 "
+    "BF16 or on a GPU; docs/benchmarks.md), or auto (bf16 where native)."
+)
 ThreadsOption = Annotated[
     int | None,
     typer.Option(help="torch CPU threads (default: all cores; 1 if another job holds a core)."),
@@ -415,11 +419,14 @@ def evaluate(
         int | None, typer.Option(help="Hits for a car to be ground truth.")
     ] = None,
     mounting: Annotated[str, typer.Option(help=MOUNTING_HELP + " Frame directories only.")] = "off",
+    precision: Annotated[str, typer.Option(help=PRECISION_HELP)] = "fp32",
     threads: ThreadsOption = None,
 ) -> None:
     """AP@0.7 / @0.5 (BEV and 3D), near/far, per scenario and sensor (docs/evaluation.md), and
     false positives per frame at score >= 0.5; on a simulated split or on frame directories."""
     leveller(mounting)  # a bad value is answered before torch loads
+    if precision not in ("auto", "fp32", "bf16"):
+        raise ConfigError(f"--precision must be auto, fp32 or bf16, got {precision!r}")
     # --frames N: captures per scene; --frames DIR: a directory (a value that is no integer).
     counts = [int(v) for v in frames or () if v.strip().isdigit()]
     directories = [Path(v) for v in frames or () if not v.strip().isdigit()]
@@ -446,6 +453,7 @@ def evaluate(
                 progress=_advance,
                 command=_command_line(),
                 mounting=mounting,
+                precision=precision,
             )
         else:
             report = run_evaluation(
@@ -458,6 +466,7 @@ def evaluate(
                 min_points=min_points,
                 progress=_advance,
                 command=_command_line(),
+                precision=precision,
             )
     console.print(report.markdown)
     if out is not None:

@@ -22,6 +22,8 @@ __all__ = [
     "bev_corners",
     "bev_iou",
     "bev_iou_paired",
+    "bev_iou_pairs",
+    "bev_near_pairs",
     "bev_overlap",
     "box_corners",
     "invert",
@@ -239,6 +241,42 @@ def _intersection_area(pa: Array, pb: Array) -> Array:
     return np.where(count >= 3, np.abs(area), 0.0)
 
 
+def bev_near_pairs(boxes: ArrayLike) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]]:
+    """Index pairs ``(i, j)``, ``i < j``, of ``boxes (N, 7)`` whose circumscribed BEV circles
+    overlap: the only pairs that can intersect. A sweep along x (each box against those
+    within its radius plus the largest one), so the work follows the pairs, not ``N^2``."""
+    b = np.asarray(boxes, dtype=np.float64).reshape(-1, 7)
+    n = len(b)
+    if n < 2:
+        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
+    radius = 0.5 * np.hypot(b[:, 3], b[:, 4])
+    by_x = np.argsort(b[:, 0], kind="stable")
+    x = b[by_x, 0]
+    # in x order, box p meets at most the boxes p + 1 .. end[p] - 1
+    end = np.searchsorted(x, x + radius[by_x] + radius.max(), side="right")
+    count = np.maximum(end - np.arange(n) - 1, 0)
+    first = np.repeat(np.arange(n), count)
+    step = np.arange(len(first)) - np.repeat(np.cumsum(count) - count, count)
+    p, q = by_x[first], by_x[first + 1 + step]
+    near = np.hypot(b[p, 0] - b[q, 0], b[p, 1] - b[q, 1]) < radius[p] + radius[q]
+    p, q = p[near], q[near]
+    return np.minimum(p, q), np.maximum(p, q)
+
+
+def bev_iou_pairs(boxes: ArrayLike, i: ArrayLike, j: ArrayLike) -> Array:
+    """Rotated BEV IoU ``(P,)`` of ``boxes[i]`` with ``boxes[j]`` for index pairs ``i < j``
+    (:func:`bev_near_pairs`): the numbers :func:`bev_iou` ``(boxes)`` has at ``[i, j]``."""
+    b = np.asarray(boxes, dtype=np.float64).reshape(-1, 7)
+    i, j = np.asarray(i, dtype=np.int64), np.asarray(j, dtype=np.int64)
+    if len(i) == 0:
+        return np.zeros(0, dtype=np.float64)
+    corners = bev_corners(b)
+    inter = _intersection_area(corners[i], corners[j])
+    area = b[:, 3] * b[:, 4]
+    union = area[i] + area[j] - inter
+    return np.where(union > 0, inter / np.maximum(union, _EPS), 0.0)
+
+
 def _pairwise_bev_intersection(a: Array, b: Array | None = None) -> Array:
     """BEV intersection areas ``(N, M)`` of boxes ``a (N, 7)`` and ``b (M, 7)``; ``b`` None:
     ``(N, N)`` of ``a`` with itself, each pair clipped once (the matrix is symmetric, and a
@@ -251,13 +289,13 @@ def _pairwise_bev_intersection(a: Array, b: Array | None = None) -> Array:
     inter = np.zeros((n, m), dtype=np.float64)
     # Only pairs whose circumscribed circles overlap can intersect; skip the rest (most pairs
     # in a scene), which keeps memory and time proportional to real overlaps.
-    radius_a = 0.5 * np.hypot(a[:, 3], a[:, 4])
-    radius_b = 0.5 * np.hypot(b[:, 3], b[:, 4])
-    dist = np.hypot(a[:, None, 0] - b[None, :, 0], a[:, None, 1] - b[None, :, 1])
-    near = dist < radius_a[:, None] + radius_b[None, :]
     if own:
-        near = np.triu(near, k=1)
-    ia, ib = np.nonzero(near)
+        ia, ib = bev_near_pairs(a)
+    else:
+        radius_a = 0.5 * np.hypot(a[:, 3], a[:, 4])
+        radius_b = 0.5 * np.hypot(b[:, 3], b[:, 4])
+        dist = np.hypot(a[:, None, 0] - b[None, :, 0], a[:, None, 1] - b[None, :, 1])
+        ia, ib = np.nonzero(dist < radius_a[:, None] + radius_b[None, :])
     if len(ia):
         ca = bev_corners(a)
         inter[ia, ib] = _intersection_area(ca[ia], (ca if own else bev_corners(b))[ib])

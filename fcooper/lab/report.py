@@ -229,6 +229,7 @@ def run_evaluation(
     progress: EvalProgress | None = None,
     command: str = "",
     area: Area | None = None,
+    precision: str = "fp32",
 ) -> EvalReport:
     """Load weights, simulate the split if needed, detect every receiver sample, compute APs.
 
@@ -237,7 +238,7 @@ def run_evaluation(
     _check_fusions(fusions)
     if split not in ("val", "test"):
         raise ConfigError(f"split must be val or test, got {split!r}")
-    loaded = load_detector(weights)
+    loaded = load_detector(weights, precision=precision)
     grid = loaded.detector.config.grid
     threshold = DEFAULT_MIN_POINTS if min_points is None else min_points
     spec = DataSpec(data_root, scenes, frames)
@@ -337,6 +338,7 @@ def run_frames_evaluation(
     progress: EvalProgress | None = None,
     command: str = "",
     mounting: str = "off",
+    precision: str = "fp32",
 ) -> EvalReport:
     """The protocol on labelled frame directories (any layout :func:`fcooper.frames.open_frames`
     reads): every labelled capture, every vehicle of it a receiver, the rest its neighbours.
@@ -356,7 +358,7 @@ def run_frames_evaluation(
     sources = [open_frames(d) for d in directories]
     for source in sources:
         source.frame_transform = transform
-    loaded = load_detector(weights)
+    loaded = load_detector(weights, precision=precision)
     grid = loaded.detector.config.grid
     threshold = DEFAULT_MIN_POINTS if min_points is None else min_points
     own = SceneSet(sources, grid, threshold, GroundTruth.OWN, labelled_only=True)

@@ -24,7 +24,7 @@ from fcooper.model.config import DetectorConfig
 from fcooper.model.middle import MiddleLayers, scatter_columns, scatter_voxels
 from fcooper.model.nms import nms_vote
 from fcooper.model.refine import BoxRefiner
-from fcooper.model.rpn import RPN
+from fcooper.model.rpn import RPN, resolve_precision
 from fcooper.model.vfe import VoxelFeatureEncoder
 from fcooper.voxel import POINT_FEATURES, VoxelSet, voxelize
 
@@ -81,6 +81,13 @@ class Detector(nn.Module):
     def device(self) -> torch.device:
         return self.anchors.device
 
+    def set_precision(self, name: str) -> str:
+        """The RPN blocks' inference precision: ``fp32``, ``bf16`` or ``auto``
+        (:func:`fcooper.model.rpn.resolve_precision`); returns the one set. Training runs in
+        float32 whatever is set (docs/benchmarks.md: speed and AP of both)."""
+        self.rpn.precision = resolve_precision(name, self.device)
+        return self.rpn.precision
+
     def voxelize(self, points: torch.Tensor, generator: torch.Generator | None = None) -> VoxelSet:
         """points: (N, 4) x, y, z, r, LiDAR frame -> the non-empty voxels of the grid (r read
         as 0 where the config has no ``intensity``)."""
@@ -118,12 +125,19 @@ class Detector(nn.Module):
     def _column_features(self, tables: Sequence[VoxelFeatures]) -> torch.Tensor:
         """:meth:`spatial_features` of a pointwise middle, on the occupied columns only."""
         nx, ny, _ = grid_size = self.config.grid.grid_size
-        out = torch.zeros((len(tables), self.config.spatial_channels, ny * nx), device=self.device)
+        size = (len(tables), ny * nx, self.config.spatial_channels)
+        rows = self.rpn.precision != "fp32"  # channels-last: what a bf16 RPN reads
+        out = torch.zeros(size if rows else (size[0], size[2], size[1]), device=self.device)
         for b, t in enumerate(tables):
             if len(t):
                 cells, stacked = scatter_columns(t.features, t.coords, grid_size)
-                # index_copy_ from a contiguous source: 5x faster than indexed assignment
-                out[b].index_copy_(1, cells, self.middle.columns(stacked).t().contiguous())
+                columns = self.middle.columns(stacked)  # (Q, S)
+                if rows:
+                    out[b].index_copy_(0, cells, columns)
+                else:  # from a contiguous source: 5x faster than indexed assignment
+                    out[b].index_copy_(1, cells, columns.t().contiguous())
+        if rows:
+            return out.view(len(tables), ny, nx, -1).permute(0, 3, 1, 2)
         return out.view(len(tables), -1, ny, nx)
 
     def rpn_outputs(self, spatial: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -138,10 +152,10 @@ class Detector(nn.Module):
         """:meth:`rpn_outputs` and, per sample, the maps the box refiner samples (the spatial map
         ``(S, H, W)``, then the RPN's features ``(U, H/s, W/s)`` if the preset asks for them)."""
         features = self.rpn.features(spatial)
-        scores, deltas = self.rpn.score(features), self.rpn.box(features)
-        b, a, h, w = scores.shape
-        scores = scores.permute(0, 2, 3, 1).reshape(b, h * w * a)
-        deltas = deltas.view(b, a, 7, h, w).permute(0, 3, 4, 1, 2).reshape(b, h * w * a, 7)
+        scores, deltas = self.rpn.heads(features)  # (B, H, W, A), (B, H, W, 7A)
+        b, h, w, a = scores.shape
+        scores = scores.reshape(b, h * w * a)
+        deltas = deltas.reshape(b, h * w * a, 7)
         with_rpn = self.config.refine_rpn_features
         maps = [[spatial[i], features[i]] if with_rpn else [spatial[i]] for i in range(b)]
         return scores, deltas, maps

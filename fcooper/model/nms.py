@@ -7,37 +7,64 @@ the candidates serves both the suppression and the vote. :func:`rotated_nms` and
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import numpy.typing as npt
 import torch
 
-from fcooper.geometry import bev_iou
+from fcooper.geometry import bev_iou, bev_iou_pairs, bev_near_pairs
 
 __all__ = ["nms_vote", "rotated_nms", "vote_boxes"]
 
 
-def _sorted_iou(
-    boxes: torch.Tensor, scores: torch.Tensor
-) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.float64]]:
-    """Candidate order by decreasing score (ties: lower index first) and the ``(N, N)`` rotated
-    BEV IoU of the candidates in that order."""
-    order = torch.sort(scores, descending=True, stable=True).indices.cpu().numpy()
-    ordered = boxes[order].detach().cpu().double().numpy()
-    return order, bev_iou(ordered)
+@dataclass(frozen=True)
+class _Greedy:
+    """Greedy NMS over candidates in score order (position 0 the best), from their near pairs.
+
+    kept:  positions kept, increasing (by decreasing score).
+    u, v:  position pairs ``u < v`` whose IoU was computed: every pair with a kept end.
+    iou:   their IoU.
+    """
+
+    kept: npt.NDArray[np.int64]
+    u: npt.NDArray[np.int64]
+    v: npt.NDArray[np.int64]
+    iou: npt.NDArray[np.float64]
 
 
-def _greedy_keep(iou: npt.NDArray[np.float64], iou_threshold: float) -> list[int]:
-    """Positions (in score order) that greedy NMS keeps, given the score-ordered IoU matrix."""
-    suppressed = np.zeros(len(iou), dtype=bool)
-    keep = []
-    # One pass over the score-ordered candidates (at most config.max_candidates of them); each
-    # step is a vector operation over the IoU row, the same algorithm as torchvision's nms.
-    for i in range(len(iou)):
-        if suppressed[i]:
-            continue
-        keep.append(i)
-        suppressed |= iou[i] > iou_threshold
-    return keep
+def _greedy(ordered: npt.NDArray[np.float64], iou_threshold: float) -> _Greedy:
+    """Greedy NMS of ``ordered (N, 7)`` (by decreasing score), exactly the loop "keep the best
+    candidate left, drop every later one overlapping it above the threshold", in rounds: a
+    candidate whose better near neighbours (circles overlapping, :func:`bev_near_pairs`) are all
+    decided is kept unless a kept one dropped it, and the IoU of a pair is computed only once
+    one of its ends is kept (a few per car, not every pair of the candidates around it)."""
+    n = len(ordered)
+    u, v = bev_near_pairs(ordered)  # boxes in score order: pairs are position pairs, u < v
+    status = np.zeros(n, dtype=np.int8)  # 0 undecided, 1 kept, 2 dropped
+    done = np.zeros(len(u), dtype=bool)
+    iou = np.zeros(len(u), dtype=np.float64)
+    while (undecided := status == 0).any():
+        waiting = np.zeros(n, dtype=bool)
+        waiting[v[undecided[u]]] = True  # a better neighbour is still undecided
+        ready = undecided & ~waiting
+        status[ready] = 1
+        pairs = np.flatnonzero(~done & (ready[u] | ready[v]))
+        done[pairs] = True
+        iou[pairs] = bev_iou_pairs(ordered, u[pairs], v[pairs])
+        hit = pairs[ready[u[pairs]] & (iou[pairs] > iou_threshold)]
+        dropped = v[hit]
+        status[dropped[status[dropped] == 0]] = 2
+    return _Greedy(np.flatnonzero(status == 1), u[done], v[done], iou[done])
+
+
+def _score_order(scores: torch.Tensor) -> npt.NDArray[np.int64]:
+    """Candidate indices by decreasing score, ties lower index first."""
+    return torch.sort(scores, descending=True, stable=True).indices.cpu().numpy()
+
+
+def _as_numpy(boxes: torch.Tensor) -> npt.NDArray[np.float64]:
+    return boxes.detach().cpu().double().numpy()
 
 
 def rotated_nms(boxes: torch.Tensor, scores: torch.Tensor, iou_threshold: float) -> torch.Tensor:
@@ -49,8 +76,8 @@ def rotated_nms(boxes: torch.Tensor, scores: torch.Tensor, iou_threshold: float)
     """
     if len(boxes) == 0:
         return torch.zeros(0, dtype=torch.long, device=boxes.device)
-    order, iou = _sorted_iou(boxes, scores)
-    keep = order[_greedy_keep(iou, iou_threshold)]
+    order = _score_order(scores)
+    keep = order[_greedy(_as_numpy(boxes[order]), iou_threshold).kept]
     return torch.as_tensor(keep, dtype=torch.long, device=boxes.device)
 
 
@@ -103,11 +130,18 @@ def nms_vote(
     and their scores ``(K,)``, by decreasing score."""
     if len(boxes) == 0:
         return boxes, scores
-    order, iou = _sorted_iou(boxes, scores)
-    positions = _greedy_keep(iou, iou_threshold)[:limit]
+    order = _score_order(scores)
+    greedy = _greedy(_as_numpy(boxes[order]), iou_threshold)
+    positions = greedy.kept[:limit]
     keep = torch.as_tensor(order[positions], dtype=torch.long, device=boxes.device)
     if not vote_iou:
         return boxes[keep], scores[keep]
-    rows = np.empty((len(positions), len(order)), dtype=np.float64)
-    rows[:, order] = iou[positions]  # the kept boxes' IoU, columns back in candidate order
+    # The kept boxes' IoU with every candidate (columns in candidate order): the computed
+    # pairs with a kept end; any other pair's circles do not overlap, its IoU is 0.
+    row = np.full(len(order), -1)
+    row[positions] = np.arange(len(positions))
+    rows = np.zeros((len(positions), len(order)), dtype=np.float64)
+    for mine, other in ((greedy.u, greedy.v), (greedy.v, greedy.u)):
+        at = row[mine] >= 0
+        rows[row[mine[at]], order[other[at]]] = greedy.iou[at]
     return _vote(boxes, scores, keep, rows, vote_iou), scores[keep]

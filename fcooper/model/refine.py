@@ -168,8 +168,12 @@ class BoxRefiner(nn.Module):
         out, start = [], 0
         for m in maps:
             c = m.shape[0]
-            part = weight[:, start : start + c] @ m.reshape(c, -1)
-            out.append(part.view(-1, *m.shape[1:]))
+            w = weight[:, start : start + c]
+            if m.dtype == weight.dtype and m.is_contiguous():
+                part = w @ m.reshape(c, -1)
+            else:  # bfloat16 channels-last RPN features (fcooper.model.rpn): by rows
+                part = (m.permute(1, 2, 0).reshape(-1, c).to(weight.dtype) @ w.t()).t()
+            out.append(part.reshape(-1, *m.shape[1:]))
             start += c
         assert start == weight.shape[1], "maps do not match the refiner's input channels"
         return out

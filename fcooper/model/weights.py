@@ -219,8 +219,11 @@ def _read_manifest(p: Path, digest: str) -> dict[str, Any]:
     return manifest
 
 
-def load_detector(path: Path | str, device: str | torch.device = "cpu") -> LoadedWeights:
-    """Load weights written by :func:`save_weights` (or ``fcooper train``) into a new detector.
+def load_detector(
+    path: Path | str, device: str | torch.device = "cpu", precision: str = "fp32"
+) -> LoadedWeights:
+    """Load weights written by :func:`save_weights` (or ``fcooper train``) into a new detector,
+    in eval mode on ``device``, its RPN in ``precision`` (:meth:`Detector.set_precision`).
 
     Every tensor's name and shape is checked against the preset the file names; a mismatch,
     a missing file or a corrupt one raises :class:`WeightsError` naming the file.
@@ -251,7 +254,9 @@ def load_detector(path: Path | str, device: str | torch.device = "cpu") -> Loade
             )
     detector.load_state_dict(got)
     digest = file_sha256(p)
-    return LoadedWeights(detector.to(device).eval(), digest, _read_manifest(p, digest))
+    detector = detector.to(device).eval()
+    detector.set_precision(precision)
+    return LoadedWeights(detector, digest, _read_manifest(p, digest))
 
 
 @dataclass(frozen=True)

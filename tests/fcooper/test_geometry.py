@@ -195,6 +195,30 @@ def test_bev_iou_matrix_matches_pairwise() -> None:
     assert g.bev_iou(np.zeros((0, 7))).shape == (0, 0)
 
 
+def test_near_pairs_are_every_pair_of_overlapping_circles_and_their_iou_the_matrixs() -> None:
+    rng = np.random.default_rng(7)
+    n = 200
+    a = np.column_stack(
+        [
+            rng.uniform(0, 60, n).round(0),  # equal x: the sweep's ties
+            rng.uniform(-4, 4, n),
+            np.zeros(n),
+            rng.uniform(0, 5, (n, 2)),
+            np.ones(n),
+            rng.uniform(-4, 4, n),
+        ]
+    )
+    a[:3, 3:5] = 0.0  # boxes of no size still pair with those covering their centre
+    i, j = g.bev_near_pairs(a)
+    r = 0.5 * np.hypot(a[:, 3], a[:, 4])
+    dist = np.hypot(a[:, None, 0] - a[None, :, 0], a[:, None, 1] - a[None, :, 1])
+    want = set(zip(*np.nonzero(np.triu(dist < r[:, None] + r[None, :], 1)), strict=True))
+    assert len(want) > n and set(zip(i.tolist(), j.tolist(), strict=True)) == want
+    assert len(set(zip(i.tolist(), j.tolist(), strict=True))) == len(i)  # each pair once
+    np.testing.assert_array_equal(g.bev_iou_pairs(a, i, j), g.bev_iou(a)[i, j])
+    assert [len(x) for x in g.bev_near_pairs(a[:1])] == [0, 0]
+
+
 def test_points_in_boxes() -> None:
     boxes = np.array([_box(0, 0, 4, 2, math.pi / 2, z=0, h=2)])  # 2 m wide along x, 4 m along y
     pts = np.array([[0, 1.9, 0], [0.9, 0, 0.9], [1.5, 0, 0], [0, 0, 1.5], [0, -2.0, -1.0]])

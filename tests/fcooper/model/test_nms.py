@@ -57,6 +57,29 @@ def test_matches_slow_loop() -> None:
         assert fast.tolist() == _slow_nms(boxes.astype(np.float32).astype(np.float64), scores, thr)
 
 
+def test_matches_slow_loop_on_a_street_of_candidate_clusters() -> None:
+    """Candidates as a detector leaves them: a dozen around each car of a parked row, cars a
+    bumper apart (the rounds of :func:`fcooper.model.nms._greedy` meet long chains)."""
+    rng = np.random.default_rng(11)
+    cars = np.column_stack([np.arange(40) * 5.2, np.zeros(40)])
+    centre = np.repeat(cars, 12, axis=0) + rng.normal(0, 0.6, (480, 2))
+    boxes = np.column_stack(
+        [
+            centre,
+            np.zeros(480),
+            rng.uniform(3.8, 5.0, 480),
+            rng.uniform(1.6, 2.0, 480),
+            np.ones(480),
+            rng.normal(0, 0.2, 480),
+        ]
+    )
+    scores = rng.uniform(0, 1, 480).round(3)
+    for thr in (0.1, 0.5):
+        fast = rotated_nms(torch.from_numpy(boxes).float(), torch.from_numpy(scores).float(), thr)
+        slow = _slow_nms(boxes.astype(np.float32).astype(np.float64), scores, thr)
+        assert fast.tolist() == slow and 30 < len(slow) < 300
+
+
 def test_empty_and_single() -> None:
     assert rotated_nms(torch.zeros((0, 7)), torch.zeros(0), 0.1).numel() == 0
     one = torch.tensor([[0.0, 0, 0, 4, 2, 1.5, 0]])
