@@ -151,7 +151,7 @@ def memory_budget(
 def load_model(settings: EdgeSettings) -> EdgeModel:
     """Load ``settings.weights`` and derive limits and budget; :class:`ConfigError` when the
     budget does not fit (:class:`~fcooper.errors.WeightsError` for a bad weights file)."""
-    loaded = load_detector(settings.weights)
+    loaded = load_detector(settings.weights, precision=settings.precision)
     limits, body = codec_limits(loaded.detector.config, settings)
     memory = memory_budget(loaded.detector.config, limits, settings)
     if memory.total > memory.budget:
@@ -162,9 +162,10 @@ def load_model(settings: EdgeSettings) -> EdgeModel:
             "max_vehicles, or raise the budget"
         )
     log.info(
-        "model %s from %s; memory bound %d of %d bytes",
+        "model %s from %s, RPN in %s; memory bound %d of %d bytes",
         loaded.model_id,
         settings.weights,
+        loaded.detector.rpn.precision,
         memory.total,
         memory.budget,
     )

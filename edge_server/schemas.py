@@ -95,6 +95,7 @@ class ModelInfo(BaseModel):
     voxel_size: list[float]
     voxel_channels: int
     spatial_channels: int
+    precision: str = Field(description="The RPN's inference precision: fp32 or bf16.")
 
 
 class MemoryInfo(BaseModel):

@@ -128,6 +128,14 @@ class EdgeSettings(BaseSettings):
         description="area: one pass per capture slot over the area its vehicles cover; "
         "receiver: one pass per upload in the uploader's frame (docs/edge.md).",
     )
+    # auto: on the AVX-512 BF16 EPYC of the benchmarks the 30-car corridor's RPN took 56
+    # instead of 164 ms, and the test split's 768 AP figures moved by -0.03 points on average
+    # (-0.7 to +0.9 in the smallest groups; docs/edge.md).
+    precision: Literal["auto", "fp32", "bf16"] = Field(
+        default="auto",
+        description="The RPN's inference precision; auto: bf16 where the CPU has AVX-512 BF16 "
+        "or on a GPU (docs/edge.md).",
+    )
     area_origin: Annotated[tuple[float, float], NoDecode] = Field(
         default=(0.0, 0.0), description="'X,Y': the area frame's origin in the world (m)."
     )

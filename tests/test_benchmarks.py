@@ -121,7 +121,7 @@ class Runs:
             "sim_speed": ("--frames", "2", "--vehicles", "2"),
             "link": ("--quick",),
             "area": (*tiny, "--modes", "vff"),
-            "corridor": ("--vehicles", "4,10", "--repeats", "1"),
+            "corridor": ("--vehicles", "4,10", "--precisions", "fp32,bf16", "--repeats", "1"),
         }
         for name, args in jobs.items():  # in this order: table1 holds a worker from the start
             if name not in wanted:
@@ -357,11 +357,15 @@ def test_area(runs: Runs) -> None:
 @pytest.mark.slow
 def test_corridor(runs: Runs) -> None:
     results, out = runs.bench("corridor")
-    assert [r["vehicles"] for r in out["rows"]] == [4, 10]
-    four, ten = out["rows"]  # four cars 100 m apart are each alone; ten share crops
-    assert four["crops"] == 0 and "per_receiver" in four["area_stages_ms"]
-    assert ten["crops"] >= 1 and all(r["fleet_m"] > 250 and r["area_ms"] > 0 for r in out["rows"])
-    assert "N = 10 is" in (results / "corridor.md").read_text()
+    cases = [(r["precision"], r["vehicles"]) for r in out["rows"]]
+    assert cases == [("fp32", 4), ("fp32", 10), ("bf16", 4), ("bf16", 10)]
+    for four, ten in (out["rows"][:2], out["rows"][2:]):
+        # four cars 100 m apart are each alone; ten share crops, with the same boxes in bf16
+        assert four["crops"] == 0 and "per_receiver" in four["area_stages_ms"]
+        assert ten["crops"] >= 1 and ten["boxes"] == out["rows"][1]["boxes"]
+    assert all(r["fleet_m"] > 250 and r["area_ms"] > 0 for r in out["rows"])
+    text = (results / "corridor.md").read_text()
+    assert "fp32: compute per slot at N = 10 is" in text and "bf16: compute" in text
 
 
 @pytest.mark.slow

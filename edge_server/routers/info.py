@@ -29,6 +29,7 @@ def _model(state: EdgeState) -> ModelInfo:
         voxel_size=list(grid.voxel_size),
         voxel_channels=cfg.voxel_channels,
         spatial_channels=cfg.spatial_channels,
+        precision=state.model.loaded.detector.rpn.precision,
     )
 
 

@@ -132,6 +132,9 @@ def settings(tiny_weights: Path, keys: tuple[Path, dict[str, Ed25519PrivateKey]]
         rate_limit_hz=0.0,
         fusion="receiver",
         clock_window=0.0,  # the tests' frames carry scene times (0.0, 1.0, ...), not GPS time
+        # the in-process references the tests compare with run in float32 (the tiny model's
+        # near-equal scores would order its NMS otherwise in bf16)
+        precision="fp32",
     )
 
 

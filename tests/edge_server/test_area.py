@@ -23,6 +23,7 @@ from .conftest import EdgeFactory, Fleet, running
 def test_area_is_the_default(tiny_weights: Any) -> None:
     settings = EdgeSettings(weights=tiny_weights, allow_unsigned=True)
     assert settings.fusion == "area" and settings.area_origin == (0.0, 0.0)
+    assert settings.precision == "auto"
     turned = EdgeSettings(weights=tiny_weights, allow_unsigned=True, area_origin="10,-5")
     assert turned.area_origin == (10.0, -5.0)
 
