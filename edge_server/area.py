@@ -22,7 +22,11 @@ waits for the neighbours expected in its slot (:mod:`edge_server.slots`); then:
    of the slot (an upload that came late) that is a new ``revision``.
 
 A late upload thus costs one more area pass of its slot and brings every earlier vehicle the
-late neighbour. Slots are forgotten :data:`_KEEP_S` seconds of capture time after a newer
+late neighbour; on a busy edge (another pass pending when it is submitted) that pass is
+focused instead (``fuse_area(focus=...)``): it covers only the detection ranges of the uploads
+no earlier pass of the slot took (plus the receptive radius), answers them and the vehicles
+whose range lies inside, and leaves the others their answer (at 100 corridor cars a quarter
+of a full pass). Slots are forgotten :data:`_KEEP_S` seconds of capture time after a newer
 one starts, so memory is bounded by the slots of the last few seconds.
 """
 
@@ -199,10 +203,18 @@ class AreaSlots:
         members = _linked(frame, stored, self.link_m)
         job = SlotJob(members)
         taken: list[WireFrame] = []
+        # A late upload on a busy edge (another pass pending): its pass covers the window of
+        # the uploads no earlier pass of the slot took, not the whole area again.
+        earlier = list(slot.jobs) if slot.jobs and self.backlog else None
 
         def work() -> AreaResult:
             taken[:] = job.take()
-            return fuse_area(self.detector, taken, self.area, self.settings, model=self.model)
+            focus = None
+            if earlier is not None:
+                focus = {f.vehicle_id for f in taken if not any(j.holds(f) for j in earlier)}
+            return fuse_area(
+                self.detector, taken, self.area, self.settings, model=self.model, focus=focus
+            )
 
         job.task = asyncio.ensure_future(self._run(work))
         slot.jobs.append(job)
@@ -211,7 +223,8 @@ class AreaSlots:
         def finished(done: asyncio.Future[tuple[AreaResult, float]]) -> None:
             slot.pending.discard(job)
             if not done.cancelled() and done.exception() is None:
-                self._stored(done.result()[0], taken)
+                result = done.result()[0]
+                self._stored(result, [f for f in taken if f.vehicle_id in result.answers])
 
         job.task.add_done_callback(finished)
         return job

@@ -3,7 +3,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -27,6 +27,7 @@ from fcooper.area._tiles import (
     _cross_tile_dedup,
     _keep_mask,
     _plans,
+    receptive_radius,
     tile_detector,
 )
 from fcooper.codec import BoxesPayload, WireFrame
@@ -116,16 +117,31 @@ def fuse_area(
     settings: FusionSettings | None = None,
     *,
     model: str | None = None,
+    focus: Collection[str] | None = None,
 ) -> AreaResult:
     """One capture slot's uploads -> the area's boxes and every vehicle's answer (the steps of
     the module docstring). ``uploads``: one frame per vehicle, of one slot; several kinds may
     mix (each kind is its own pass: a VFF table cannot join an SFF map). ``model`` and the
-    errors as in :func:`fcooper.edge.fuse_and_detect`."""
+    errors as in :func:`fcooper.edge.fuse_and_detect`.
+
+    ``focus``: vehicle ids whose answers are wanted (uploads that came after their slot's
+    pass). The pass then covers only the window of their detection ranges (its bounding box in
+    the area frame), with every upload's features within the receptive radius of it: the boxes
+    centred in the window are those a pass over everything gives there, at the cost of the
+    window; answered are the vehicles whose whole range lies in it (the focus ones among
+    them), and the result holds the window's boxes only."""
     area = area or Area()
     settings = settings or FusionSettings()
     detector.eval()
     clock = Stopwatch()
     joined, alone = _split(detector, uploads, area, settings, model)
+    window, wanted = None, {f.vehicle_id for f in uploads}
+    if focus is not None:  # the vehicles answered: those whose whole range lies in the window
+        window = _window(detector, [f for f in uploads if f.vehicle_id in focus], area)
+        if window is None:
+            return AreaResult(np.zeros((0, 7)), np.zeros(0), (), (), {}, clock.times)
+        wanted = {f.vehicle_id for f in uploads if _within(detector, f, area, window)}
+        alone = [f for f in alone if f.vehicle_id in wanted]
     boxes: list[Matrix] = []
     scores: list[npt.NDArray[np.float64]] = []
     seen: list[tuple[str, ...]] = []
@@ -134,7 +150,10 @@ def fuse_area(
     apart: list[WireFrame] = []  # answered in their own frame, alone
     for kind in dict.fromkeys(f.kind for f in joined):
         group = [f for f in joined if f.kind == kind]
-        kind_boxes, kind_scores, tiles, shared, isolated = _pass(detector, group, area, clock)
+        kind_boxes, kind_scores, tiles, shared, isolated = _pass(
+            detector, group, area, clock, window
+        )
+        isolated = [f for f in isolated if f.vehicle_id in wanted]
         apart += [f for f in isolated if not any(f is a for a in alone)]
         ran += [t for t in tiles if t not in ran]
         poses = [pose_to_matrix(np.asarray(f.pose)) for f in group]
@@ -142,7 +161,7 @@ def fuse_area(
             kind_seen = _seen_by(kind_boxes, group, poses, detector)
             partners = _partners(group, shared)
             for frame, T_world_r in zip(group, poses, strict=True):
-                if any(frame is f for f in (*alone, *apart)):
+                if frame.vehicle_id not in wanted or any(frame is f for f in (*alone, *apart)):
                     continue
                 answers[frame.vehicle_id] = _answer(
                     detector, frame, T_world_r, kind_boxes, kind_scores, kind_seen, shared,
@@ -166,15 +185,57 @@ def fuse_area(
     )
 
 
+def _window(
+    detector: Detector, frames: Sequence[WireFrame], area: Area
+) -> tuple[float, float, float, float] | None:
+    """x_min, y_min, x_max, y_max (area frame) of the bounding box of ``frames``' detection
+    ranges (their BEV grids' corners); None without frames."""
+    corners = np.concatenate(
+        [_range_corners(detector, f, area) for f in frames] or [np.zeros((0, 2))]
+    )
+    if not len(corners):
+        return None
+    lo, hi = corners.min(axis=0), corners.max(axis=0)
+    return float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])
+
+
+def _range_corners(detector: Detector, frame: WireFrame, area: Area) -> Matrix:
+    """The four corners ``(4, 2)`` of ``frame``'s detection range in the area frame."""
+    lo, hi = detector.config.grid.range_min, detector.config.grid.range_max
+    corners = np.array([[lo[0], lo[1], 0], [hi[0], lo[1], 0], [hi[0], hi[1], 0], [lo[0], hi[1], 0]])
+    T = invert(area.matrix(0.0)) @ pose_to_matrix(np.asarray(frame.pose))
+    return transform_points(corners, T)[:, :2].astype(np.float64)
+
+
+def _within(
+    detector: Detector, frame: WireFrame, area: Area, window: tuple[float, float, float, float]
+) -> bool:
+    """Whether ``frame``'s whole detection range lies in ``window`` (area frame)."""
+    xy = _range_corners(detector, frame, area)
+    eps = 1e-6
+    return bool(
+        (xy[:, 0] >= window[0] - eps).all()
+        and (xy[:, 0] <= window[2] + eps).all()
+        and (xy[:, 1] >= window[1] - eps).all()
+        and (xy[:, 1] <= window[3] + eps).all()
+    )
+
+
 def _pass(
-    detector: Detector, group: Sequence[WireFrame], area: Area, clock: Stopwatch
+    detector: Detector,
+    group: Sequence[WireFrame],
+    area: Area,
+    clock: Stopwatch,
+    window: tuple[float, float, float, float] | None = None,
 ) -> tuple[
     Matrix, npt.NDArray[np.float64], list[TileName], dict[str, set[TileName]], list[WireFrame]
 ]:
     """One kind's area pass: world boxes (M, 7), scores (M,), the tiles that ran, per upload
     the tiles its elements reached, and the uploads left to answer per receiver: those whose
     data lie apart from everyone's (in their own frame, alone, they are exactly the single
-    vehicle; in a crop of their own they would be moved for nothing)."""
+    vehicle; in a crop of their own they would be moved for nothing). ``window`` (area
+    frame): only the boxes centred in it, from the features within the receptive radius of it
+    (one crop over them)."""
     cfg = detector.config
     z = area.z if area.z is not None else float(np.median([f.pose[2] for f in group]))
     T_world_area = area.matrix(z)
@@ -212,9 +273,18 @@ def _pass(
             for f, T in zip(group, links, strict=True)
         ]  # (E, 3) each upload's elements in the area frame
         places = [e[:, :2] for e in elements]
-        clusters = _clusters(detector, places) if area.tile_cells is None else []
+        reach = None
+        if window is not None:  # the window grown by the receptive radius: one crop of it
+            grow = receptive_radius(detector) * cfg.grid.voxel_size[0]
+            reach = (window[0] - grow, window[1] - grow, window[2] + grow, window[3] + grow)
+            near = [n for n, xy in enumerate(places) if _meets(xy, reach)]
+            clusters = [near] if near else []
+        elif area.tile_cells is None:
+            clusters = _clusters(detector, places)
+        else:
+            clusters = []
         isolated = [group[c[0]] for c in clusters if len(c) == 1]
-        plans = _plans(detector, area, places, [c for c in clusters if len(c) > 1])
+        plans = _plans(detector, area, places, [c for c in clusters if len(c) > 1], reach)
         shared: dict[str, set[TileName]] = {f.vehicle_id: set() for f in group}
         for plan in plans:
             for n, _ in plan.members:
@@ -267,6 +337,9 @@ def _pass(
                 )
                 local = _shifted(local, _offsets(xy - centre[:2], tile_grid), tile_grid)
         keep, seam = _keep_mask(local, key, lattice, plan.ran)
+        if window is not None:
+            x, y = local[:, 0] + cx, local[:, 1] + cy
+            keep &= (x >= window[0]) & (x < window[2]) & (y >= window[1]) & (y < window[3])
         boxes.append(transform_boxes(local[keep], T_world_area @ T_area_tile))
         scores.append(found.scores.double().cpu().numpy()[keep])
         owner.append(np.full(int(keep.sum()), t))
@@ -281,6 +354,12 @@ def _pass(
         )
         order = index[np.argsort(-world_scores[index], kind="stable")]
     return world[order], world_scores[order], [p.name for p in plans], shared, isolated
+
+
+def _meets(xy: Matrix, box: tuple[float, float, float, float]) -> bool:
+    """Whether any of the positions ``xy (E, 2)`` lies in ``box``."""
+    x, y = xy[:, 0], xy[:, 1]
+    return bool(((x >= box[0]) & (x < box[2]) & (y >= box[1]) & (y < box[3])).any())
 
 
 def _partners(

@@ -197,8 +197,14 @@ class _Lattice:
         return self.offset[0] + key[0] * cx, self.offset[1] + key[1] * cy
 
 
-def _crop(detector: Detector, area: Area, xy: npt.NDArray[np.float64]) -> _Lattice:
-    """One tile over the data ``xy (E, 2)`` (area frame) within the extent: its bounding box
+def _crop(
+    detector: Detector,
+    area: Area,
+    xy: npt.NDArray[np.float64],
+    window: tuple[float, float, float, float] | None = None,
+) -> _Lattice:
+    """One tile over the data ``xy (E, 2)`` (area frame) within the extent and the ``window``
+    (x_min, y_min, x_max, y_max, area frame; None: everywhere): its bounding box
     grown by the area's ``margin_cells`` (none by default: per receiver too, the grid ends
     where the data does), on the lattice of the RPN's total stride, sides rounded up to a
     multiple of 32 cells (so that few tile sizes, each a cached :func:`tile_detector`, serve
@@ -206,10 +212,11 @@ def _crop(detector: Detector, area: Area, xy: npt.NDArray[np.float64]) -> _Latti
     cfg = detector.config
     stride = 2 ** len(cfg.rpn_blocks)
     voxel = np.array(cfg.grid.voxel_size[:2])
-    if area.extent is not None:
-        x0, y0, x1, y1 = area.extent
-        inside = (xy[:, 0] >= x0) & (xy[:, 0] < x1) & (xy[:, 1] >= y0) & (xy[:, 1] < y1)
-        xy = xy[inside]
+    for bounds in (area.extent, window):
+        if bounds is not None:
+            x0, y0, x1, y1 = bounds
+            inside = (xy[:, 0] >= x0) & (xy[:, 0] < x1) & (xy[:, 1] >= y0) & (xy[:, 1] < y1)
+            xy = xy[inside]
     if not len(xy):
         xy = np.zeros((1, 2))
     step = stride * voxel
@@ -370,10 +377,11 @@ def _plans(
     area: Area,
     places: Sequence[npt.NDArray[np.floating]],
     clusters: Sequence[Sequence[int]],
+    window: tuple[float, float, float, float] | None = None,
 ) -> list[_Plan]:
     """The tiles of one pass over the uploads' elements ``places`` (area frame xy, one array
     per upload): the lattice's tiles that hold data, or one crop per cluster of uploads
-    (``clusters``, :func:`_clusters`); a
+    (``clusters``, :func:`_clusters`; with ``window``, each crop over the data in it); a
     cluster whose crop would pass :data:`MAX_CROP_CELLS` on a side runs on a lattice of tiles
     that size instead (with the exact margin), which bounds every pass's maps."""
     if area.tile_cells is not None:
@@ -383,7 +391,7 @@ def _plans(
         )
     plans = []
     for c, cluster in enumerate(clusters):
-        lattice = _crop(detector, area, np.concatenate([places[n] for n in cluster]))
+        lattice = _crop(detector, area, np.concatenate([places[n] for n in cluster]), window)
         if max(lattice.cells) > MAX_CROP_CELLS:
             strips = _strips(detector, lattice)
             plans += _lattice_plans(

@@ -169,6 +169,30 @@ async def test_a_frame_stored_joins_the_waiting_pass_before_its_own_wait_ends(
     assert pass_b is taken and b.fused == ("car0",) and "car2" not in taken.answers
 
 
+@pytest.mark.asyncio
+async def test_a_late_upload_on_a_busy_edge_gets_a_pass_over_its_own_window(
+    fleet: Fleet,
+) -> None:
+    """Another pass pending: the late upload's pass covers its own range (plus the receptive
+    radius), answers it, and leaves the vehicle answered before with its answer."""
+    pool, stored, slots, release, (car0, car1, far) = _slots_on_a_busy_worker(fleet)
+    stored.append(car0)
+    first, pass_a, _ = await slots.answer(car0)  # the slot's pass, done
+    busy = asyncio.ensure_future(pool.run(release.wait))
+    stored += [car1, far]
+    elsewhere = asyncio.ensure_future(slots.answer(far))  # its own pass, waiting: a backlog
+    late = asyncio.ensure_future(slots.answer(car1))
+    await asyncio.sleep(0.05)
+    release.set()
+    try:
+        (b, pass_b, _), _ = await asyncio.gather(late, elsewhere)
+    finally:
+        await busy
+        pool.shutdown()
+    assert first.fused == () and set(pass_a.answers) == {"car0"}
+    assert set(pass_b.answers) == {"car1"} and b.fused == ("car0",)  # car0's features, its window
+
+
 async def _stored(state: Any, vid: str, seq: int) -> None:
     while (entry := state.store.get(vid)) is None or entry.frame.seq != seq:
         await asyncio.sleep(0.01)

@@ -158,6 +158,27 @@ def test_tiles_with_the_receptive_margin_equal_one_grid() -> None:
     )
 
 
+def test_a_focused_pass_gives_the_full_passs_boxes_in_the_window_of_its_vehicles() -> None:
+    """A late upload's pass (``focus``) covers its detection range plus the receptive radius:
+    there it finds what a pass over everything finds, and answers whom its window covers."""
+    lite = load_detector(SHIPPED_WEIGHTS).detector
+    uploads = _scene()
+    me = uploads[1].vehicle_id
+    full = fuse_area(lite, uploads)
+    focused = fuse_area(lite, uploads, focus={me})
+    assert set(focused.answers) == {me} and len(full.answers) == 3
+    got, want = focused.answers[me].detections, full.answers[me].detections
+    assert len(want) >= 3 and len(got) == len(want)
+    match = bev_iou(got.boxes.double().numpy(), want.boxes.double().numpy()).argmax(axis=1)
+    # another crop's shape: convolutions sum in another order (as between tiles and one grid)
+    np.testing.assert_allclose(got.boxes.numpy(), want.boxes.numpy()[match], atol=2e-3)
+    assert sorted(match.tolist()) == list(range(len(want)))
+    # the result holds the window's boxes only: no more than the full pass's
+    assert 0 < len(focused.boxes) <= len(full.boxes)
+    assert focused.answers[me].fused == full.answers[me].fused
+    assert fuse_area(lite, uploads, focus=set()).answers == {}  # nobody to answer
+
+
 def test_seen_by_names_the_uploads_under_a_box(det: Detector) -> None:
     near, far = _upload(det, "near", "voxel"), _upload(det, "far", "voxel", x=40.0, seed=1)
     result = fuse_area(det, [near, far], Area(), model=MODEL)  # their data 12 m apart
