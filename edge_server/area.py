@@ -83,6 +83,7 @@ class SlotJob:
     two threads."""
 
     frames: list[WireFrame]
+    focus: set[str] | None = None  # a focused pass (fuse_area(focus=...)): whom it is for
     task: asyncio.Future[tuple[AreaResult, float]] = field(init=False)
     started: bool = False
     lock: threading.Lock = field(default_factory=threading.Lock)
@@ -94,17 +95,23 @@ class SlotJob:
                 return False
             self.frames = [f for f in self.frames if f.vehicle_id != frame.vehicle_id]
             self.frames.append(frame)
+            if self.focus is not None:
+                self.focus.add(frame.vehicle_id)
             return True
 
     def holds(self, frame: WireFrame) -> bool:
-        """Whether the pass took (or will take) this very frame of its vehicle."""
+        """Whether the pass took (or will take) this very frame of its vehicle and answers it
+        (a focused pass holds its neighbours' frames too, for their features only)."""
+        if self.focus is not None and frame.vehicle_id not in self.focus:
+            return False
         return any(f.vehicle_id == frame.vehicle_id and f.seq == frame.seq for f in self.frames)
 
-    def take(self) -> list[WireFrame]:
-        """The frames the pass runs on (from the worker, as it starts): none join after."""
+    def take(self) -> tuple[list[WireFrame], set[str] | None]:
+        """The frames the pass runs on and its focus (from the worker, as it starts): none
+        join after."""
         with self.lock:
             self.started = True
-            return list(self.frames)
+            return list(self.frames), None if self.focus is None else set(self.focus)
 
 
 @dataclass
@@ -121,6 +128,9 @@ class AreaSlots:
     frames: the stored frames now (the store's latest per vehicle).
     stored: called with each job's result and the frames it took in when it is done, before
             any request sees it.
+    compute: runs a pass on a worker, ``(frames, focus) -> AreaResult``
+             (:class:`~edge_server.area_process.AreaProcess`); None: :func:`fuse_area` in the
+             worker's thread.
     """
 
     def __init__(
@@ -132,6 +142,7 @@ class AreaSlots:
         run: Callable[[Callable[[], AreaResult]], Coroutine[Any, Any, tuple[AreaResult, float]]],
         frames: Callable[[], list[WireFrame]],
         stored: Callable[[AreaResult, list[WireFrame]], None],
+        compute: Callable[[list[WireFrame], set[str] | None], AreaResult] | None = None,
     ) -> None:
         self.detector = detector
         self.area = area
@@ -140,6 +151,7 @@ class AreaSlots:
         self._run = run
         self._frames = frames
         self._stored = stored
+        self._compute = compute or self._fuse
         self._slots: list[_Slot] = []
         self.link_m = link_m(detector)
 
@@ -166,6 +178,11 @@ class AreaSlots:
         slot = self._find(frame.t)
         if slot is not None:
             self._join(slot, frame)
+
+    def _fuse(self, frames: list[WireFrame], focus: set[str] | None) -> AreaResult:
+        return fuse_area(
+            self.detector, frames, self.area, self.settings, model=self.model, focus=focus
+        )
 
     def _find(self, t: float) -> _Slot | None:
         return next((s for s in self._slots if abs(s.anchor - t) <= self.settings.max_skew), None)
@@ -201,20 +218,18 @@ class AreaSlots:
         skew = self.settings.max_skew
         stored = [f for f in self._frames() if abs(f.t - slot.anchor) <= skew]
         members = _linked(frame, stored, self.link_m)
-        job = SlotJob(members)
+        focus = None
+        if slot.jobs and self.backlog:
+            # A late upload on a busy edge (another pass pending): its pass covers the window
+            # of the uploads no earlier pass of the slot took, not the whole area again.
+            focus = {f.vehicle_id for f in members if not any(j.holds(f) for j in slot.jobs)}
+        job = SlotJob(members, focus)
         taken: list[WireFrame] = []
-        # A late upload on a busy edge (another pass pending): its pass covers the window of
-        # the uploads no earlier pass of the slot took, not the whole area again.
-        earlier = list(slot.jobs) if slot.jobs and self.backlog else None
 
         def work() -> AreaResult:
-            taken[:] = job.take()
-            focus = None
-            if earlier is not None:
-                focus = {f.vehicle_id for f in taken if not any(j.holds(f) for j in earlier)}
-            return fuse_area(
-                self.detector, taken, self.area, self.settings, model=self.model, focus=focus
-            )
+            frames, focus = job.take()
+            taken[:] = frames
+            return self._compute(frames, focus)
 
         job.task = asyncio.ensure_future(self._run(work))
         slot.jobs.append(job)

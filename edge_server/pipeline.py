@@ -60,6 +60,7 @@ import torch
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PublicKey
 
 from edge_server.area import AreaSlots
+from edge_server.area_process import AreaProcess
 from edge_server.auth import Authenticator, Claim
 from edge_server.body import inflated_size
 from edge_server.errors import HeaderError, SaturatedError
@@ -188,15 +189,31 @@ class FramePipeline:
         self._publishing: set[asyncio.Task[None]] = set()  # answers on their way to Redis
         self._mirroring: dict[str, asyncio.Task[None]] = {}  # per vehicle, its latest message
         self.area: AreaSlots | None = None
+        self.process: AreaProcess | None = None
         if settings.fusion == "area":
+            area = Area(settings.area_origin, float(np.radians(settings.area_yaw)))
+            compute = None
+            if settings.inference_process:
+                self.process = AreaProcess(
+                    model.weights,
+                    model.loaded.detector.rpn.precision,
+                    settings.threads,
+                    settings.inference_workers,
+                )
+                process = self.process
+
+                def compute(frames: list[WireFrame], focus: set[str] | None) -> AreaResult:
+                    return process.run(frames, area, self.fusion, model.model_id, focus)
+
             self.area = AreaSlots(
                 model.loaded.detector,
-                Area(settings.area_origin, float(np.radians(settings.area_yaw))),
+                area,
                 self.fusion,
                 model.model_id,
                 pool.run,
                 lambda: [e.frame for e in store.all()],
                 self._stored_area,
+                compute,
             )
         self.passes: SharedPasses | None = None
         if self.area is not None and shared is not None:
@@ -209,6 +226,8 @@ class FramePipeline:
     def close(self) -> None:
         self._decoder.shutdown(wait=True, cancel_futures=True)
         self.pool.shutdown()
+        if self.process is not None:
+            self.process.close()
 
     def precheck(self, claim: Claim) -> None:
         """Before the body is read: 503 when the edge could not take a verified frame now, so

@@ -188,6 +188,11 @@ class EdgeSettings(BaseSettings):
     )
     decode_workers: PositiveInt = Field(default=2, description="Threads that decode frames.")
     inference_workers: PositiveInt = Field(default=1, description="Threads that fuse, detect.")
+    inference_process: bool = Field(
+        default=True,
+        description="Area fusion: run each pass in a process of its own (one per inference "
+        "worker), apart from the event loop and the decoding (docs/edge.md).",
+    )
     queue_size: int = Field(default=32, ge=0, description="Fusions that may wait; then 503.")
     max_queue_wait: float = Field(
         default=0.5,

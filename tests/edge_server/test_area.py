@@ -183,14 +183,18 @@ async def test_a_late_upload_on_a_busy_edge_gets_a_pass_over_its_own_window(
     elsewhere = asyncio.ensure_future(slots.answer(far))  # its own pass, waiting: a backlog
     late = asyncio.ensure_future(slots.answer(car1))
     await asyncio.sleep(0.05)
+    # car0's frame again (a request still in its slot wait, say): the focused pass holds it for
+    # its features only, the answer is the first pass's
+    again = asyncio.ensure_future(slots.answer(car0))
     release.set()
     try:
-        (b, pass_b, _), _ = await asyncio.gather(late, elsewhere)
+        (b, pass_b, _), _, (a, pass_again, _) = await asyncio.gather(late, elsewhere, again)
     finally:
         await busy
         pool.shutdown()
     assert first.fused == () and set(pass_a.answers) == {"car0"}
     assert set(pass_b.answers) == {"car1"} and b.fused == ("car0",)  # car0's features, its window
+    assert pass_again is pass_a and a is first
 
 
 async def _stored(state: Any, vid: str, seq: int) -> None:
