@@ -1,4 +1,4 @@
-"""The area pass in processes of their own (``inference_process``, on by default).
+"""The area pass in processes of their own (``inference_process``; off by default).
 
 A slot's pass is numpy and Python between its torch kernels (placing 100 uploads' voxels,
 NMS, each vehicle's answer): in the server's process it holds the interpreter lock for most of
@@ -17,6 +17,12 @@ waits for the :class:`~fcooper.area.AreaResult`, the interpreter lock released. 
 as they were decoded (numpy arrays, pickled: about 4 MB for 100 uploads); the result comes
 back small. A process that dies (killed, out of memory) is started again and its pass answers
 503 with a Retry-After, never 500.
+
+Measured on the 2-core box with the load generator on the same cores (two A/B runs at 100
+cars, the host's speed moving 2x between them): no gain there (p50 522 / p99 977 ms in the
+server's process, 638 / 1675 ms in its own, at its fastest minute each): the pass's process,
+the decoding and the load generator then compete for the same two cores. It is meant for an
+edge with cores to spare, and for ``inference_workers`` > 1 (passes of two groups at once).
 """
 
 from __future__ import annotations

@@ -188,8 +188,11 @@ class EdgeSettings(BaseSettings):
     )
     decode_workers: PositiveInt = Field(default=2, description="Threads that decode frames.")
     inference_workers: PositiveInt = Field(default=1, description="Threads that fuse, detect.")
+    # Off: on the 2-core box, sharing it with the load generator, two A/B runs at 100 cars
+    # showed no gain (p99 0.98 s in the server's process against 1.67 s in its own, the host's
+    # speed moving 2x between runs; docs/edge.md); it is for boxes with cores to spare.
     inference_process: bool = Field(
-        default=True,
+        default=False,
         description="Area fusion: run each pass in a process of its own (one per inference "
         "worker), apart from the event loop and the decoding (docs/edge.md).",
     )

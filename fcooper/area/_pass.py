@@ -142,6 +142,15 @@ def fuse_area(
             return AreaResult(np.zeros((0, 7)), np.zeros(0), (), (), {}, clock.times)
         wanted = {f.vehicle_id for f in uploads if _within(detector, f, area, window)}
         alone = [f for f in alone if f.vehicle_id in wanted]
+        # VFF and SFF elements lie in their grid: an upload whose grid stays farther than the
+        # receptive radius from the window has nothing for it (raw points reach beyond)
+        grow = receptive_radius(detector) * detector.config.grid.voxel_size[0]
+        reach = (window[0] - grow, window[1] - grow, window[2] + grow, window[3] + grow)
+        joined = [
+            f
+            for f in joined
+            if f.kind not in ("voxel", "spatial") or _overlaps(detector, f, area, reach)
+        ]
     boxes: list[Matrix] = []
     scores: list[npt.NDArray[np.float64]] = []
     seen: list[tuple[str, ...]] = []
@@ -219,6 +228,15 @@ def _within(
         and (xy[:, 1] >= window[1] - eps).all()
         and (xy[:, 1] <= window[3] + eps).all()
     )
+
+
+def _overlaps(
+    detector: Detector, frame: WireFrame, area: Area, box: tuple[float, float, float, float]
+) -> bool:
+    """Whether ``frame``'s detection range (its bounding box in the area frame) meets ``box``."""
+    xy = _range_corners(detector, frame, area)
+    lo, hi = xy.min(axis=0), xy.max(axis=0)
+    return bool(lo[0] < box[2] and hi[0] > box[0] and lo[1] < box[3] and hi[1] > box[1])
 
 
 def _pass(

@@ -135,7 +135,6 @@ def settings(tiny_weights: Path, keys: tuple[Path, dict[str, Ed25519PrivateKey]]
         # the in-process references the tests compare with run in float32 (the tiny model's
         # near-equal scores would order its NMS otherwise in bf16)
         precision="fp32",
-        inference_process=False,  # no process spawned per app: test_area_process.py has it
     )
 
 
