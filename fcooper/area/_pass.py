@@ -49,6 +49,9 @@ from fcooper.model import Detections, Detector
 from fcooper.model.nms import nms_vote
 from fcooper.vehicle import Stopwatch
 
+# x_min, y_min, x_max, y_max in the area frame (m)
+Box = tuple[float, float, float, float]
+
 
 @dataclass(frozen=True)
 class AreaAnswer(EdgeResult):
@@ -140,16 +143,16 @@ def fuse_area(
         window = _window(detector, [f for f in uploads if f.vehicle_id in focus], area)
         if window is None:
             return AreaResult(np.zeros((0, 7)), np.zeros(0), (), (), {}, clock.times)
-        wanted = {f.vehicle_id for f in uploads if _within(detector, f, area, window)}
+        ranges = {f.vehicle_id: _range_box(detector, f, area) for f in uploads}
+        wanted = {v for v, r in ranges.items() if _within(r, window)}
         alone = [f for f in alone if f.vehicle_id in wanted]
         # VFF and SFF elements lie in their grid: an upload whose grid stays farther than the
         # receptive radius from the window has nothing for it (raw points reach beyond)
-        grow = receptive_radius(detector) * detector.config.grid.voxel_size[0]
-        reach = (window[0] - grow, window[1] - grow, window[2] + grow, window[3] + grow)
+        reach = _grown(detector, window)
         joined = [
             f
             for f in joined
-            if f.kind not in ("voxel", "spatial") or _overlaps(detector, f, area, reach)
+            if f.kind not in ("voxel", "spatial") or _overlap(ranges[f.vehicle_id], reach)
         ]
     boxes: list[Matrix] = []
     scores: list[npt.NDArray[np.float64]] = []
@@ -194,49 +197,44 @@ def fuse_area(
     )
 
 
-def _window(
-    detector: Detector, frames: Sequence[WireFrame], area: Area
-) -> tuple[float, float, float, float] | None:
-    """x_min, y_min, x_max, y_max (area frame) of the bounding box of ``frames``' detection
-    ranges (their BEV grids' corners); None without frames."""
-    corners = np.concatenate(
-        [_range_corners(detector, f, area) for f in frames] or [np.zeros((0, 2))]
-    )
-    if not len(corners):
-        return None
-    lo, hi = corners.min(axis=0), corners.max(axis=0)
-    return float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])
-
-
-def _range_corners(detector: Detector, frame: WireFrame, area: Area) -> Matrix:
-    """The four corners ``(4, 2)`` of ``frame``'s detection range in the area frame."""
+def _range_box(detector: Detector, frame: WireFrame, area: Area) -> Box:
+    """The bounding box of ``frame``'s detection range (its BEV grid) in the area frame."""
     lo, hi = detector.config.grid.range_min, detector.config.grid.range_max
     corners = np.array([[lo[0], lo[1], 0], [hi[0], lo[1], 0], [hi[0], hi[1], 0], [lo[0], hi[1], 0]])
     T = invert(area.matrix(0.0)) @ pose_to_matrix(np.asarray(frame.pose))
-    return transform_points(corners, T)[:, :2].astype(np.float64)
+    xy = transform_points(corners, T)[:, :2]
+    (x0, y0), (x1, y1) = xy.min(axis=0), xy.max(axis=0)
+    return float(x0), float(y0), float(x1), float(y1)
 
 
-def _within(
-    detector: Detector, frame: WireFrame, area: Area, window: tuple[float, float, float, float]
-) -> bool:
-    """Whether ``frame``'s whole detection range lies in ``window`` (area frame)."""
-    xy = _range_corners(detector, frame, area)
+def _window(detector: Detector, frames: Sequence[WireFrame], area: Area) -> Box | None:
+    """The bounding box of ``frames``' detection ranges; None without frames."""
+    boxes = np.array([_range_box(detector, f, area) for f in frames]).reshape(-1, 4)
+    if not len(boxes):
+        return None
+    lo, hi = boxes[:, :2].min(axis=0), boxes[:, 2:].max(axis=0)
+    return float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])
+
+
+def _grown(detector: Detector, box: Box) -> Box:
+    """``box`` grown by the receptive radius (:func:`receptive_radius`): the features a box
+    centred in it can read."""
+    grow = receptive_radius(detector) * detector.config.grid.voxel_size[0]
+    return box[0] - grow, box[1] - grow, box[2] + grow, box[3] + grow
+
+
+def _within(inner: Box, outer: Box) -> bool:
     eps = 1e-6
-    return bool(
-        (xy[:, 0] >= window[0] - eps).all()
-        and (xy[:, 0] <= window[2] + eps).all()
-        and (xy[:, 1] >= window[1] - eps).all()
-        and (xy[:, 1] <= window[3] + eps).all()
+    return (
+        inner[0] >= outer[0] - eps
+        and inner[1] >= outer[1] - eps
+        and inner[2] <= outer[2] + eps
+        and inner[3] <= outer[3] + eps
     )
 
 
-def _overlaps(
-    detector: Detector, frame: WireFrame, area: Area, box: tuple[float, float, float, float]
-) -> bool:
-    """Whether ``frame``'s detection range (its bounding box in the area frame) meets ``box``."""
-    xy = _range_corners(detector, frame, area)
-    lo, hi = xy.min(axis=0), xy.max(axis=0)
-    return bool(lo[0] < box[2] and hi[0] > box[0] and lo[1] < box[3] and hi[1] > box[1])
+def _overlap(a: Box, b: Box) -> bool:
+    return a[0] < b[2] and a[2] > b[0] and a[1] < b[3] and a[3] > b[1]
 
 
 def _pass(
@@ -244,7 +242,7 @@ def _pass(
     group: Sequence[WireFrame],
     area: Area,
     clock: Stopwatch,
-    window: tuple[float, float, float, float] | None = None,
+    window: Box | None = None,
 ) -> tuple[
     Matrix, npt.NDArray[np.float64], list[TileName], dict[str, set[TileName]], list[WireFrame]
 ]:
@@ -293,8 +291,7 @@ def _pass(
         places = [e[:, :2] for e in elements]
         reach = None
         if window is not None:  # the window grown by the receptive radius: one crop of it
-            grow = receptive_radius(detector) * cfg.grid.voxel_size[0]
-            reach = (window[0] - grow, window[1] - grow, window[2] + grow, window[3] + grow)
+            reach = _grown(detector, window)
             near = [n for n, xy in enumerate(places) if _meets(xy, reach)]
             clusters = [near] if near else []
         elif area.tile_cells is None:
@@ -374,7 +371,7 @@ def _pass(
     return world[order], world_scores[order], [p.name for p in plans], shared, isolated
 
 
-def _meets(xy: Matrix, box: tuple[float, float, float, float]) -> bool:
+def _meets(xy: Matrix, box: Box) -> bool:
     """Whether any of the positions ``xy (E, 2)`` lies in ``box``."""
     x, y = xy[:, 0], xy[:, 1]
     return bool(((x >= box[0]) & (x < box[2]) & (y >= box[1]) & (y < box[3])).any())

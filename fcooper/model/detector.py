@@ -84,7 +84,7 @@ class Detector(nn.Module):
     def set_precision(self, name: str) -> str:
         """The RPN blocks' inference precision: ``fp32``, ``bf16`` or ``auto``
         (:func:`fcooper.model.rpn.resolve_precision`); returns the one set. Training runs in
-        float32 whatever is set (docs/benchmarks.md: speed and AP of both)."""
+        float32 whatever is set (docs/edge.md, "Precision": speed and AP of both)."""
         self.rpn.precision = resolve_precision(name, self.device)
         return self.rpn.precision
 

@@ -1,8 +1,8 @@
 """Rotated non-maximum suppression in bird's-eye view, and box voting after it.
 
-:func:`nms_vote` is what post-processing calls (the detector, late fusion): one IoU matrix of
-the candidates serves both the suppression and the vote. :func:`rotated_nms` and
-:func:`vote_boxes` are the two steps on their own.
+:func:`nms_vote` is what post-processing calls (the detector, late fusion): the IoUs that
+greedy NMS computes (every near pair with a kept box, :func:`_greedy`) serve the vote too.
+:func:`rotated_nms` and :func:`vote_boxes` are the two steps on their own.
 """
 
 from __future__ import annotations

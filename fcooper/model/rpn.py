@@ -5,9 +5,10 @@ half the input resolution, the three are concatenated and two 1x1 heads give, pe
 score logit and the 7 box residuals of the box coder (paper eq. 2). The output stride is fixed
 at :data:`RPN_STRIDE` (anchors every two voxels, as in VoxelNet).
 
-In inference the blocks may run in bfloat16 (:attr:`RPN.precision`, ``bf16``): channels-last
-convolutions on a CPU with AVX-512 BF16 (or a GPU) take less than half the float32 time; the
-heads and everything after them stay float32. Training always runs in float32.
+In inference the blocks and heads may run in bfloat16 (:attr:`RPN.precision`, ``bf16``):
+channels-last convolutions on a CPU with AVX-512 BF16 (or a GPU) take less than half the
+float32 time; the heads' outputs and everything after them are float32. Training always runs
+in float32.
 """
 
 from __future__ import annotations
@@ -69,6 +70,10 @@ class RPN(nn.Module):
     """``(B, S, H, W)`` -> scores ``(B, A, H/2, W/2)`` logits, boxes ``(B, 7A, H/2, W/2)``
     (stride :data:`RPN_STRIDE`)."""
 
+    precision = "fp32"
+    """The inference precision, a key of :data:`PRECISIONS` (shared by every tile detector of
+    :mod:`fcooper.area`, which share this module)."""
+
     def __init__(self, config: DetectorConfig) -> None:
         super().__init__()
         anchors = config.num_anchors_per_cell
@@ -105,10 +110,6 @@ class RPN(nn.Module):
     def forward(self, spatial: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         features = self.features(spatial)
         return self.score(features), self.box(features)
-
-    precision = "fp32"
-    """The blocks' inference precision, a key of :data:`PRECISIONS` (shared by every tile
-    detector of :mod:`fcooper.area`, which share this module)."""
 
     def features(self, spatial: torch.Tensor) -> torch.Tensor:
         """``(B, S, H, W)`` -> the heads' input ``(B, up * blocks, H/2, W/2)``: float32, or
