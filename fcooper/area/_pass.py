@@ -43,8 +43,14 @@ from fcooper.edge import (
     fusion_input,
     pose_trusted,
 )
-from fcooper.footprint import Footprint, on_footprint
-from fcooper.geometry import invert, pose_to_matrix, transform_boxes, transform_points
+from fcooper.footprint import OWN_SHARE, Footprint
+from fcooper.geometry import (
+    bev_overlap,
+    invert,
+    pose_to_matrix,
+    transform_boxes,
+    transform_points,
+)
 from fcooper.model import Detections, Detector
 from fcooper.model.nms import nms_vote
 from fcooper.vehicle import Stopwatch
@@ -172,12 +178,13 @@ def fuse_area(
         with clock.stage("answer"):
             kind_seen = _seen_by(kind_boxes, group, poses, detector)
             partners = _partners(group, shared)
-            for frame, T_world_r in zip(group, poses, strict=True):
+            own = _on_footprints(kind_boxes, poses, settings.own_footprint)
+            for v, (frame, T_world_r) in enumerate(zip(group, poses, strict=True)):
                 if frame.vehicle_id not in wanted or any(frame is f for f in (*alone, *apart)):
                     continue
                 answers[frame.vehicle_id] = _answer(
                     detector, frame, T_world_r, kind_boxes, kind_scores, kind_seen, shared,
-                    partners, settings.own_footprint,
+                    partners, None if own is None else own[:, v],
                 )  # fmt: skip
         boxes.append(kind_boxes)
         scores.append(kind_scores)
@@ -388,6 +395,26 @@ def _partners(
     return out
 
 
+def _on_footprints(
+    boxes: Matrix, poses: Sequence[Matrix], footprint: Footprint | None
+) -> npt.NDArray[np.bool_] | None:
+    """``(M, V)``: which world ``boxes (M, 7)`` lie on vehicle ``v``'s own ``footprint`` at
+    ``poses[v]`` (``T_world_r``), as :func:`fcooper.footprint.on_footprint` decides in its
+    frame: every vehicle at once, one clipping of the few boxes near a footprint."""
+    if footprint is None:
+        return None
+    if not len(boxes) or not len(poses):
+        return np.zeros((len(boxes), len(poses)), dtype=bool)
+    T = np.stack(poses)  # (V, 4, 4)
+    body = footprint.box()
+    centre = T[:, :3, :3] @ body[:3] + T[:, :3, 3]  # (V, 3)
+    yaw = np.arctan2(T[:, 1, 0], T[:, 0, 0])
+    prints = np.column_stack(
+        [centre, np.tile(body[3:6], (len(poses), 1)), yaw + body[6]]
+    )  # (V, 7) the footprints in the world
+    return bev_overlap(boxes, prints) >= OWN_SHARE
+
+
 def _answer(
     detector: Detector,
     frame: WireFrame,
@@ -397,26 +424,28 @@ def _answer(
     seen: Sequence[tuple[str, ...]],
     shared: dict[str, set[TileName]],
     partners: dict[frozenset[TileName], tuple[str, ...]],
-    footprint: Footprint | None,
+    own: npt.NDArray[np.bool_] | None,
 ) -> AreaAnswer:
     """The area's boxes centred in the vehicle's detection range, in its frame, but those on
-    its own ``footprint`` (the vehicle itself, :mod:`fcooper.footprint`); its fused
+    its own footprint (``own``, :func:`_on_footprints`: the vehicle itself); its fused
     neighbours: ``partners`` of its tiles (:func:`_partners`) but itself."""
     local = transform_boxes(boxes, invert(T_world_r)) if len(boxes) else np.zeros((0, 7))
-    inside = detector.config.grid.in_bev_range(torch.from_numpy(local)).numpy()
-    if footprint is not None and inside.any():  # only the boxes in range can be its own
-        index = np.flatnonzero(inside)
-        inside[index[on_footprint(local[index], footprint)]] = False
+    lo, hi = detector.config.grid.range_min, detector.config.grid.range_max
+    x, y = local[:, 0], local[:, 1]
+    inside = (x >= lo[0]) & (x < hi[0]) & (y >= lo[1]) & (y < hi[1])  # as in_bev_range
+    if own is not None:
+        inside &= ~own
+    index = np.flatnonzero(inside)
     fused = tuple(v for v in partners[frozenset(shared[frame.vehicle_id])] if v != frame.vehicle_id)
     detections = Detections(
-        torch.from_numpy(local[inside]).float(), torch.from_numpy(scores[inside]).float()
+        torch.from_numpy(local[index]).float(), torch.from_numpy(scores[index]).float()
     )
     return AreaAnswer(
         detections,
-        boxes[inside],
+        boxes[index],
         MODES[frame.kind],
         fused,
         (),
         {},
-        tuple(s for s, k in zip(seen, inside, strict=True) if k),
+        tuple(seen[int(i)] for i in index),
     )

@@ -179,6 +179,33 @@ def test_a_focused_pass_gives_the_full_passs_boxes_in_the_window_of_its_vehicles
     assert fuse_area(lite, uploads, focus=set()).answers == {}  # nobody to answer
 
 
+def test_every_vehicles_footprint_at_once_is_each_ones_in_its_own_frame() -> None:
+    from fcooper.area._pass import _on_footprints
+    from fcooper.footprint import Footprint, on_footprint
+    from fcooper.geometry import invert, pose_to_matrix, transform_boxes
+
+    rng = np.random.default_rng(4)
+    poses = [
+        pose_to_matrix(np.array([x, y, 1.7, 0.0, 0.0, yaw]))
+        for x, y, yaw in rng.uniform((-20, -5, -3), (20, 5, 3), (6, 3))
+    ]
+    mine = np.array([[0.4, 0.2, -0.9, 4.2, 1.8, 1.5, 0.2]])  # each vehicle's own box ...
+    boxes = np.concatenate(
+        [transform_boxes(mine, T) for T in poses]
+        + [np.column_stack([rng.uniform(-25, 25, (60, 2)), np.full((60, 1), 0.8),
+                            rng.uniform(3.5, 5.0, (60, 1)), rng.uniform(1.6, 2.0, (60, 1)),
+                            np.full((60, 1), 1.5), rng.uniform(-3, 3, (60, 1))])]
+    )  # fmt: skip  # ... and 60 others around them
+    footprint = Footprint(4.6, 1.9, ahead=-0.5)
+    own = _on_footprints(boxes, poses, footprint)
+    assert own is not None and own.shape == (len(boxes), len(poses))
+    for v, T in enumerate(poses):
+        local = transform_boxes(boxes, invert(T))
+        assert own[:, v].tolist() == on_footprint(local, footprint).tolist()
+    assert all(own[v, v] for v in range(len(poses)))
+    assert _on_footprints(boxes, poses, None) is None
+
+
 def test_seen_by_names_the_uploads_under_a_box(det: Detector) -> None:
     near, far = _upload(det, "near", "voxel"), _upload(det, "far", "voxel", x=40.0, seed=1)
     result = fuse_area(det, [near, far], Area(), model=MODEL)  # their data 12 m apart
