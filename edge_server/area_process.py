@@ -19,9 +19,10 @@ back small. A process that dies (killed, out of memory) is started again and its
 503 with a Retry-After, never 500.
 
 Measured on the 2-core box with the load generator on the same cores (two A/B runs at 100
-cars, the host's speed moving 2x between them): no gain there (p50 522 / p99 977 ms in the
-server's process, 638 / 1675 ms in its own, at its fastest minute each): the pass's process,
-the decoding and the load generator then compete for the same two cores. It is meant for an
+cars, the host's speed moving 2x between them): no gain shown there (p50 522 / p99 977 ms
+in the server's process in a fast minute, 638 / 1675 ms in its own in a slower one; the other
+pair saturated both ways): the pass's process, the decoding and the load generator then
+compete for the same two cores. It is meant for an
 edge with cores to spare, and for ``inference_workers`` > 1 (passes of two groups at once).
 """
 
