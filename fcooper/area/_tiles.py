@@ -255,30 +255,43 @@ def _tile_members(
 ) -> dict[TileKey, npt.NDArray[np.int64]]:
     """For area-frame positions ``xy (E, 2)``, the indices of those inside each tile's grid
     or less than a voxel beyond it (VFF's ``tol`` connects such a voxel to the grid's edge):
-    up to 4 tiles each, as a margin is at most half a core."""
+    up to 4 tiles each, as a margin is at most half a core. Per axis first (whether the tile
+    before, its own, the one after reaches an element), then only the combinations some element
+    has: a corridor's row of strips is one row along y."""
     (cx, cy), (rx, ry) = lattice.core, lattice.reach
     rx, ry = rx + lattice.voxel[0], ry + lattice.voxel[1]
     xy = xy - np.array(lattice.offset)
     base = np.floor(xy / np.array([cx, cy]) + 0.5).astype(np.int64)  # the tile whose core holds it
+    reaches = [
+        {d: np.abs(xy[:, a] - (base[:, a] + d) * core) < r for d in (-1, 0, 1)}
+        for a, core, r in ((0, cx, rx), (1, cy, ry))
+    ]
     members: dict[TileKey, list[npt.NDArray[np.int64]]] = {}
-    for di in (-1, 0, 1):
-        for dj in (-1, 0, 1):
-            i, j = base[:, 0] + di, base[:, 1] + dj
-            inside = (np.abs(xy[:, 0] - i * cx) < rx) & (np.abs(xy[:, 1] - j * cy) < ry)
-            if bounds is not None:
-                i0, j0, i1, j1 = bounds
-                inside &= (i >= i0) & (i <= i1) & (j >= j0) & (j <= j1)
-            index = np.nonzero(inside)[0]
+    for di, along_x in reaches[0].items():
+        if not along_x.any():
+            continue
+        for dj, along_y in reaches[1].items():
+            index = np.flatnonzero(along_x & along_y)
             if not len(index):
                 continue
-            keys = i[index] * (1 << 32) + j[index]
-            order = np.argsort(keys, kind="stable")
-            keys, index = keys[order], index[order]
-            starts = np.flatnonzero(np.r_[True, keys[1:] != keys[:-1]])
-            for start, stop in zip(starts, [*starts[1:], len(keys)], strict=True):
-                key = (int(i[index[start]]), int(j[index[start]]))
+            i, j = base[index, 0] + di, base[index, 1] + dj
+            if bounds is not None:
+                i0, j0, i1, j1 = bounds
+                ok = (i >= i0) & (i <= i1) & (j >= j0) & (j <= j1)
+                index, i, j = index[ok], i[ok], j[ok]
+                if not len(index):
+                    continue
+            # a few tiles: a dense tile number, sorted stably (radix for small integers)
+            (ilo, jlo), span = (int(i.min()), int(j.min())), int(j.max() - j.min()) + 1
+            number = (i - ilo) * span + (j - jlo)
+            small = np.int16 if number.max() < np.iinfo(np.int16).max else np.int64
+            order = np.argsort(number.astype(small), kind="stable")
+            number, index = number[order], index[order]
+            starts = np.flatnonzero(np.r_[True, number[1:] != number[:-1]])
+            for start, stop in zip(starts, [*starts[1:], len(number)], strict=True):
+                key = (ilo + int(number[start]) // span, jlo + int(number[start]) % span)
                 members.setdefault(key, []).append(index[start:stop])
-    return {k: np.sort(np.concatenate(v)) for k, v in members.items()}
+    return {k: v[0] if len(v) == 1 else np.sort(np.concatenate(v)) for k, v in members.items()}
 
 
 def _members_by_upload(
@@ -454,9 +467,14 @@ def _clusters(detector: Detector, places: Sequence[npt.NDArray[np.floating]]) ->
     """Uploads whose data lie within the receptive radius of each other's (bounding boxes in
     the area frame), transitively: each cluster is one crop, independent of the others."""
     gap = receptive_radius(detector) * detector.config.grid.voxel_size[0]
-    boxes = np.array(
-        [np.r_[xy.min(axis=0), xy.max(axis=0)] if len(xy) else np.full(4, np.nan) for xy in places]
-    )
+    sizes = np.array([len(xy) for xy in places])
+    full = np.flatnonzero(sizes)
+    boxes = np.full((len(places), 4), np.nan)  # each upload's data: x, y min, then max
+    if len(full):
+        every = np.concatenate([places[int(n)] for n in full])
+        starts = np.cumsum(sizes[full]) - sizes[full]
+        boxes[full, :2] = np.minimum.reduceat(every, starts)
+        boxes[full, 2:] = np.maximum.reduceat(every, starts)
     near = (boxes[:, None, :2] - gap <= boxes[None, :, 2:]).all(axis=2)
     near &= (boxes[None, :, :2] - gap <= boxes[:, None, 2:]).all(axis=2)
     np.fill_diagonal(near, True)
