@@ -41,6 +41,7 @@ import math
 import multiprocessing
 import os
 import random
+import re
 import shutil
 import signal
 import socket
@@ -440,6 +441,7 @@ class Outcome:
     client_ms: float
     late_ms: float  # how much later than scheduled the request left this process (ms)
     response: dict[str, Any] | None
+    refused: str | None = None  # an error answer's detail, its numbers as N (for counting)
 
 
 async def _send(client: httpx.AsyncClient, upload: Upload, at: float) -> Outcome:
@@ -457,8 +459,19 @@ async def _send(client: httpx.AsyncClient, upload: Upload, at: float) -> Outcome
     except httpx.HTTPError as exc:
         return Outcome(upload, type(exc).__name__, 1e3 * (loop.time() - at), late, None)
     elapsed = 1e3 * (loop.time() - at)
-    body = response.json() if response.status_code == 200 else None
-    return Outcome(upload, str(response.status_code), elapsed, late, body)
+    if response.status_code == 200:
+        return Outcome(upload, "200", elapsed, late, response.json())
+    return Outcome(upload, str(response.status_code), elapsed, late, None, _reason(response))
+
+
+def _reason(response: httpx.Response) -> str:
+    """An error answer's ``detail`` (docs/edge.md, "Errors") with its numbers as N, so that
+    "64 requests in flight" and "65 requests in flight" count as one reason."""
+    try:
+        detail = str(response.json().get("detail", ""))
+    except ValueError:
+        detail = response.text[:80]
+    return f"{response.status_code} " + re.sub(r"\d+(\.\d+)?", "N", detail)
 
 
 def _poll_health(url: str, period_s: float, stop: Any, conn: Any) -> None:
@@ -579,6 +592,7 @@ def summarize(
         "measured": len(measured),
         "ok": statuses.get("200", 0),
         "errors": errors,
+        "refused": dict(Counter(o.refused for o in outcomes if o.refused).most_common()),
         "client_ms": percentiles([o.client_ms for o in ok]),
         "late_start_ms": percentiles([o.late_ms for o in measured]),
         "stages_ms": stage_stats(responses),
@@ -646,6 +660,8 @@ def _stage_table(s: dict[str, Any]) -> list[str]:
             f"{_ms(p['max'])} | {p['n']} |"
         )
     lines.append(f"\nNeighbours fused (count: requests): {s['neighbours_fused']}")
+    if s.get("refused"):
+        lines.append(f"\nRefused, by the answer's detail (count): {s['refused']}")
     return lines
 
 
