@@ -21,12 +21,14 @@ from fcooper.area._features import (
 )
 from fcooper.area._tiles import (
     Area,
+    Box,
     Matrix,
     TileName,
     _clusters,
     _cross_tile_dedup,
     _keep_mask,
     _plans,
+    in_box,
     receptive_radius,
     tile_detector,
 )
@@ -54,9 +56,6 @@ from fcooper.geometry import (
 from fcooper.model import Detections, Detector
 from fcooper.model.nms import nms_vote
 from fcooper.vehicle import Stopwatch
-
-# x_min, y_min, x_max, y_max in the area frame (m)
-Box = tuple[float, float, float, float]
 
 
 @dataclass(frozen=True)
@@ -299,7 +298,7 @@ def _pass(
         reach = None
         if window is not None:  # the window grown by the receptive radius: one crop of it
             reach = _grown(detector, window)
-            near = [n for n, xy in enumerate(places) if _meets(xy, reach)]
+            near = [n for n, xy in enumerate(places) if in_box(xy, reach).any()]
             clusters = [near] if near else []
         elif area.tile_cells is None:
             clusters = _clusters(detector, places)
@@ -360,8 +359,7 @@ def _pass(
                 local = _shifted(local, _offsets(xy - centre[:2], tile_grid), tile_grid)
         keep, seam = _keep_mask(local, key, lattice, plan.ran)
         if window is not None:
-            x, y = local[:, 0] + cx, local[:, 1] + cy
-            keep &= (x >= window[0]) & (x < window[2]) & (y >= window[1]) & (y < window[3])
+            keep &= in_box(local[:, :2] + np.array([cx, cy]), window)
         boxes.append(transform_boxes(local[keep], T_world_area @ T_area_tile))
         scores.append(found.scores.double().cpu().numpy()[keep])
         owner.append(np.full(int(keep.sum()), t))
@@ -376,12 +374,6 @@ def _pass(
         )
         order = index[np.argsort(-world_scores[index], kind="stable")]
     return world[order], world_scores[order], [p.name for p in plans], shared, isolated
-
-
-def _meets(xy: Matrix, box: Box) -> bool:
-    """Whether any of the positions ``xy (E, 2)`` lies in ``box``."""
-    x, y = xy[:, 0], xy[:, 1]
-    return bool(((x >= box[0]) & (x < box[2]) & (y >= box[1]) & (y < box[3])).any())
 
 
 def _partners(
@@ -430,9 +422,7 @@ def _answer(
     its own footprint (``own``, :func:`_on_footprints`: the vehicle itself); its fused
     neighbours: ``partners`` of its tiles (:func:`_partners`) but itself."""
     local = transform_boxes(boxes, invert(T_world_r)) if len(boxes) else np.zeros((0, 7))
-    lo, hi = detector.config.grid.range_min, detector.config.grid.range_max
-    x, y = local[:, 0], local[:, 1]
-    inside = (x >= lo[0]) & (x < hi[0]) & (y >= lo[1]) & (y < hi[1])  # as in_bev_range
+    inside = detector.config.grid.in_bev_range(torch.from_numpy(local)).numpy()
     if own is not None:
         inside &= ~own
     index = np.flatnonzero(inside)

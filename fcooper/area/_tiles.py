@@ -26,6 +26,8 @@ TileKey = tuple[int, int]
 # A tile as AreaResult.tiles names it: (i, j) on the area's lattice; (c,) the crop of cluster
 # c; (c, i, j) a tile of cluster c's lattice when its crop would be too large.
 TileName = tuple[int, ...]
+# x_min, y_min, x_max, y_max in the area frame (m)
+Box = tuple[float, float, float, float]
 # Metres from a seam within which a box may overlap one of the other tile's: a car's length.
 _SEAM = 6.0
 # The largest crop side (cells): 256 m for lite, 16 of its areas. The maps of one pass stay
@@ -197,11 +199,17 @@ class _Lattice:
         return self.offset[0] + key[0] * cx, self.offset[1] + key[1] * cy
 
 
+def in_box(xy: npt.NDArray[np.floating], box: Box) -> npt.NDArray[np.bool_]:
+    """``(E,)`` which of the positions ``xy (E, 2+)`` lie in ``box`` (lower bounds inclusive)."""
+    x, y = xy[:, 0], xy[:, 1]
+    return (x >= box[0]) & (x < box[2]) & (y >= box[1]) & (y < box[3])
+
+
 def _crop(
     detector: Detector,
     area: Area,
     xy: npt.NDArray[np.float64],
-    window: tuple[float, float, float, float] | None = None,
+    window: Box | None = None,
 ) -> _Lattice:
     """One tile over the data ``xy (E, 2)`` (area frame) within the extent and the ``window``
     (x_min, y_min, x_max, y_max, area frame; None: everywhere): its bounding box
@@ -214,9 +222,7 @@ def _crop(
     voxel = np.array(cfg.grid.voxel_size[:2])
     for bounds in (area.extent, window):
         if bounds is not None:
-            x0, y0, x1, y1 = bounds
-            inside = (xy[:, 0] >= x0) & (xy[:, 0] < x1) & (xy[:, 1] >= y0) & (xy[:, 1] < y1)
-            xy = xy[inside]
+            xy = xy[in_box(xy, bounds)]
     if not len(xy):
         xy = np.zeros((1, 2))
     step = stride * voxel
@@ -390,7 +396,7 @@ def _plans(
     area: Area,
     places: Sequence[npt.NDArray[np.floating]],
     clusters: Sequence[Sequence[int]],
-    window: tuple[float, float, float, float] | None = None,
+    window: Box | None = None,
 ) -> list[_Plan]:
     """The tiles of one pass over the uploads' elements ``places`` (area frame xy, one array
     per upload): the lattice's tiles that hold data, or one crop per cluster of uploads

@@ -13,6 +13,7 @@ in float32.
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 
 import torch
@@ -31,10 +32,11 @@ RPN_STRIDE = 2
 PRECISIONS = {"fp32": torch.float32, "bf16": torch.bfloat16}
 
 
+@functools.cache
 def bf16_native(device: torch.device | str = "cpu") -> bool:
     """Whether ``device`` computes bfloat16 convolutions in hardware: a CUDA device that
     supports bf16, or a CPU with AVX-512 BF16 or AMX (elsewhere oneDNN emulates it, slower
-    than float32)."""
+    than float32). Asked once per device (the CPU's flags do not change)."""
     device = torch.device(device)
     if device.type == "cuda":
         return bool(torch.cuda.is_bf16_supported())
